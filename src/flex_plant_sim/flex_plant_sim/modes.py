@@ -1,0 +1,162 @@
+"""Clamped-mass assumed-mode shapes of an Euler-Bernoulli link.
+
+A link is clamped at its hub (v(0) = v'(0) = 0) and carries a rigid tip load of mass
+``M_t`` [kg] and rotary inertia ``J_t`` [kg m^2]. With ω² = EI β⁴ / ρ the shapes are
+
+    φ(x) = A (cosh βx − cos βx) + B (sinh βx − sin βx)
+
+and the tip conditions EI φ''(l) = ω² J_t φ'(l), EI φ'''(l) = −ω² M_t φ(l) give a 2×2
+frequency determinant in β. Each shape is normalised to unit modal mass *including the
+tip load*, ∫ρφ² dx + M_t φ(l)² + J_t φ'(l)² = 1, and signed so that φ(l) > 0. With that
+normalisation the shapes are mass-orthonormal and EI∫φ_j''φ_k'' dx = ω_j² δ_jk.
+(Written by hand: no kept library provides beam eigenfunctions with tip loads.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import brentq
+
+__all__ = ["ModeSet", "clamped_mass_modes"]
+
+
+@dataclasses.dataclass(frozen=True)
+class ModeSet:
+    """Mode shapes of one link evaluated where the model needs them.
+
+    Attributes
+    ----------
+    beta : ndarray (m,)
+        Wavenumbers β_j [1/m].
+    omega : ndarray (m,)
+        Clamped-mass natural frequencies ω_j [rad/s].
+    x : ndarray (g,)
+        Gauss-Legendre points along the link [m].
+    w : ndarray (g,)
+        Quadrature weights [m].
+    phi, dphi, ddphi : ndarray (g, m)
+        φ_j, φ_j' [1/m] and φ_j'' [1/m²] at the points (φ is in m per unit q).
+    phi_l, dphi_l : ndarray (m,)
+        φ_j(l) and φ_j'(l) at the tip.
+    """
+
+    beta: np.ndarray
+    omega: np.ndarray
+    x: np.ndarray
+    w: np.ndarray
+    phi: np.ndarray
+    dphi: np.ndarray
+    ddphi: np.ndarray
+    phi_l: np.ndarray
+    dphi_l: np.ndarray
+
+
+def _basis(beta, x):
+    """Return the clamped basis functions and derivatives, shape (4 derivs, 2, len(x))."""
+    bx = np.multiply.outer(beta, x) if np.ndim(beta) else beta * np.asarray(x)
+    ch, sh, c, s = np.cosh(bx), np.sinh(bx), np.cos(bx), np.sin(bx)
+    return np.array(
+        [
+            [ch - c, sh - s],
+            [beta * (sh + s), beta * (ch - c)],
+            [beta**2 * (ch + c), beta**2 * (sh + s)],
+            [beta**3 * (sh - s), beta**3 * (ch + c)],
+        ]
+    )
+
+
+def _tip_matrix(bl, length, rho, M_t, J_t):
+    """Frequency matrix at β l = bl, scaled by 1/cosh(bl) to stay O(1)."""
+    b = bl / length
+    ch, sh, c, s = np.cosh(bl), np.sinh(bl), np.cos(bl), np.sin(bl)
+    jt = b**3 * J_t / rho
+    mt = b * M_t / rho
+    row1 = [(ch + c) - jt * (sh + s), (sh + s) - jt * (ch - c)]
+    row2 = [(sh - s) + mt * (ch - c), (ch + c) + mt * (sh - s)]
+    return np.array([row1, row2]) / ch
+
+
+def _det(bl, length, rho, M_t, J_t):
+    return np.linalg.det(_tip_matrix(bl, length, rho, M_t, J_t))
+
+
+def clamped_mass_modes(
+    n_modes: int,
+    rho: float,
+    EI: float,
+    length: float,
+    M_t: float = 0.0,
+    J_t: float = 0.0,
+    n_gauss: int = 24,
+) -> ModeSet:
+    """Compute the first ``n_modes`` clamped-mass mode shapes of a link.
+
+    Parameters
+    ----------
+    n_modes : int
+        Number of shapes (1..8).
+    rho : float
+        Mass per unit length [kg/m].
+    EI : float
+        Flexural rigidity [N m²].
+    length : float
+        Link length l [m].
+    M_t, J_t : float
+        Tip mass [kg] and tip rotary inertia about the tip [kg m²].
+    n_gauss : int
+        Gauss-Legendre points used for the model's integrals along the link.
+
+    Returns
+    -------
+    ModeSet
+        Shapes normalised to unit modal mass including the tip load, φ(l) > 0.
+    """
+    if not 1 <= n_modes <= 8:
+        raise ValueError(f"n_modes: expected 1..8, got {n_modes}")
+    # Bracket the roots of the determinant in β l on a fine grid, then refine each.
+    grid = np.linspace(1e-3, (n_modes + 1.5) * np.pi, 4000 * (n_modes + 2))
+    vals = np.array([_det(g, length, rho, M_t, J_t) for g in grid])
+    roots = []
+    for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:]):
+        if fa == 0.0 or fa * fb < 0.0:
+            roots.append(brentq(_det, a, b, args=(length, rho, M_t, J_t), xtol=1e-14))
+        if len(roots) == n_modes:
+            break
+    if len(roots) < n_modes:
+        raise RuntimeError(f"found only {len(roots)} of {n_modes} clamped-mass roots")
+    bl = np.array(roots)
+    beta = bl / length
+    omega = beta**2 * np.sqrt(EI / rho)
+
+    xg, wg = np.polynomial.legendre.leggauss(n_gauss)
+    x = 0.5 * length * (xg + 1.0)
+    w = 0.5 * length * wg
+
+    shapes = np.empty((3, n_gauss, n_modes))
+    tip = np.empty((2, n_modes))
+    for j, (bj, blj) in enumerate(zip(beta, bl)):
+        m = _tip_matrix(blj, length, rho, M_t, J_t)
+        # Null vector of the 2x2 frequency matrix: take the row with the larger norm.
+        r = m[0] if np.linalg.norm(m[0]) >= np.linalg.norm(m[1]) else m[1]
+        ab = np.array([r[1], -r[0]])
+        basis = _basis(bj, x)  # (4, 2, g)
+        basis_l = _basis(bj, np.array([length]))[:, :, 0]  # (4, 2)
+        vals_x = np.einsum("k,dkg->dg", ab, basis)
+        vals_l = basis_l @ ab
+        mass = rho * np.sum(w * vals_x[0] ** 2) + M_t * vals_l[0] ** 2 + J_t * vals_l[1] ** 2
+        scale = np.sign(vals_l[0]) / np.sqrt(mass)
+        shapes[:, :, j] = scale * vals_x[:3]
+        tip[:, j] = scale * vals_l[:2]
+    return ModeSet(
+        beta=beta,
+        omega=omega,
+        x=x,
+        w=w,
+        phi=shapes[0],
+        dphi=shapes[1],
+        ddphi=shapes[2],
+        phi_l=tip[0],
+        dphi_l=tip[1],
+    )
