@@ -1,0 +1,47 @@
+"""Named slow-controller sets shared by the node and the offline closed loop."""
+
+from __future__ import annotations
+
+from flex_plant_sim.model import ArmModel
+from flex_plant_sim.params import ArmParams
+from flex_plant_sim.singular import SingularPerturbation
+
+from .core import ComputedTorqueController, NNController, NNGains
+
+__all__ = ["TUNED_NN_GAINS", "make_slow_controller", "nn_gains"]
+
+#: Our tuned NN set (see README "Parameter sets" for the evidence behind it). The paper's
+#: set is :class:`NNGains`' defaults.
+TUNED_NN_GAINS = dict(K_D=(2.5, 2.5), K_z=(0.01, 0.01), Lambda=(1.5, 1.5), Z_M=1.0)
+
+#: SCLC slow bandwidth ω_n [rad/s] (our choice: the paper gives none; below the first
+#: flexible frequency of the arm, 13.6 rad/s with the rotors free).
+SCLC_OMEGA_N = 4.0
+
+
+def nn_gains(gains: str) -> NNGains:
+    """NN gains of the named set ('paper' or 'tuned')."""
+    if gains == "paper":
+        return NNGains()
+    if gains == "tuned":
+        return NNGains(**TUNED_NN_GAINS)
+    raise ValueError(f"gains: expected 'paper' or 'tuned', got {gains!r}")
+
+
+def make_slow_controller(kind: str, gains: str, params: ArmParams):
+    """Build the slow controller: 'nn' (SNHC) or 'computed_torque' (SCLC).
+
+    Parameters
+    ----------
+    kind : {'nn', 'computed_torque'}
+    gains : {'paper', 'tuned'}
+        NN gain set (the computed-torque controller has one documented set).
+    params : ArmParams
+        The arm the controller believes in (its slow model uses it with one mode).
+    """
+    if kind == "nn":
+        return NNController(nn_gains(gains))
+    if kind == "computed_torque":
+        sp = SingularPerturbation(ArmModel(params))
+        return ComputedTorqueController(sp, omega_n=SCLC_OMEGA_N)
+    raise ValueError(f"slow controller kind: expected 'nn' or 'computed_torque', got {kind!r}")
