@@ -1,0 +1,176 @@
+"""Fast controllers (ROS-free): the scheduled H∞ state feedback (SNHC) and LQR (SCLC).
+
+Both read the plant state, form the fast state of the one-mode-per-link design model
+relative to the quasi-steady manifold at the current slow variables and ū,
+
+    z1 = [q11, q21] − q̄,   z3 = δ − δ̄,   ż1 ≈ [q̇11, q̇21],   ż3 ≈ δ̇
+
+(the manifold's own rate of change is of the slow time scale and is neglected), and apply
+the gain scheduled at the measured θ2. The first clamped-mass shape of each link is the same
+function in the design model and in a plant with more modes, so q11 and q21 are read
+directly. The H∞ controller runs the weight-filter states of W_t and W_s itself, discretised
+exactly (zero-order hold) at the control period.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from flex_plant_sim.params import ArmParams
+
+from .design import (
+    GainSchedule,
+    HinfWeights,
+    LQRWeights,
+    design_hinf,
+    design_lqr,
+    design_model,
+)
+
+__all__ = ["FastHinfController", "FastLQRController", "make_fast_controller"]
+
+
+class _FastBase:
+    def __init__(self, params: ArmParams, schedule: GainSchedule, sp):
+        self.params = params
+        self.schedule = schedule
+        self.sp = sp
+        self.m = params.modes
+        self.u_f = np.zeros(2)
+        self.x_fast = np.zeros(8)
+
+    def fast_state(self, state, u_bar) -> np.ndarray:
+        """Fast state x_f of the design model from the plant state (see module doc)."""
+        q_bar, delta_bar = self.sp.manifold(state.theta, state.theta_dot, u_bar)
+        q1 = np.array([state.q[0], state.q[self.m]])
+        qd1 = np.array([state.q_dot[0], state.q_dot[self.m]])
+        return np.concatenate([q1 - q_bar, state.delta - delta_bar, qd1, state.delta_dot])
+
+    @staticmethod
+    def _check(state, u_bar, dt):
+        if not (isinstance(dt, float | int) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a finite period > 0 [s], got {dt!r}")
+        u_bar = np.asarray(u_bar, dtype=float)
+        if u_bar.shape != (2,) or not np.all(np.isfinite(u_bar)):
+            raise ValueError(f"u_bar: expected 2 finite torques [N m], got {u_bar!r}")
+        for name in ("theta", "theta_dot", "q", "q_dot", "alpha", "alpha_dot"):
+            if not np.all(np.isfinite(getattr(state, name))):
+                raise ValueError(f"state.{name}: expected finite values")
+        return u_bar
+
+
+class FastHinfController(_FastBase):
+    """Scheduled H∞ state-feedback fast controller (SNHC).
+
+    Parameters
+    ----------
+    params : ArmParams
+        Nominal arm (the design uses it with one mode per link); ``params.modes`` is the
+        plant's number of modes (for reading q).
+    weights : HinfWeights
+        Design weights; default the paper's.
+    n_grid : int
+        θ̄2 grid points over [0, π] for scheduling.
+    """
+
+    def __init__(self, params: ArmParams | None = None, weights: HinfWeights | None = None,
+                 n_grid: int = 13):
+        params = params if params is not None else ArmParams()
+        self.weights = weights if weights is not None else HinfWeights.paper()
+        sp = design_model(params)
+        schedule = GainSchedule.build(lambda t: design_hinf(sp, t, self.weights), n_grid)
+        super().__init__(params, schedule, sp)
+        # Filter system: ẋ_w = A_w x_w + B_w [u_f; y] with W_t on u_f (2), W_s on y (4).
+        Ag = schedule.designs[0].plant[0]
+        B2 = schedule.designs[0].plant[2]
+        n_w = Ag.shape[0] - 8
+        self._A_w = Ag[8:, 8:]
+        self._B_w = np.hstack([B2[8:, :], Ag[8:, :4]])  # inputs [u_f (2), y (4)]
+        self.n_w = n_w
+        self._dt = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the weight-filter states and the last output."""
+        self.x_w = np.zeros(self.n_w)
+        self.u_f = np.zeros(2)
+
+    def _discretise(self, dt):
+        if self._dt != dt:
+            n, m = self.n_w, self._B_w.shape[1]
+            big = np.zeros((n + m, n + m))
+            big[:n, :n], big[:n, n:] = self._A_w, self._B_w
+            E = expm(big * dt)
+            self._Phi, self._Gam, self._dt = E[:n, :n], E[:n, n:], dt
+        return self._Phi, self._Gam
+
+    @property
+    def gamma(self) -> float:
+        """γ of the design in use (nearest grid point)."""
+        return self._gamma_in_use if hasattr(self, "_gamma_in_use") else float("nan")
+
+    def step(self, state, u_bar, dt: float) -> np.ndarray:
+        """Fast torque u_f [N m] for the plant ``state`` and slow torque ``u_bar``.
+
+        Raises ValueError (naming the field) on non-finite input; no state is changed then.
+        """
+        u_bar = self._check(state, u_bar, dt)
+        x_f = self.fast_state(state, u_bar)
+        K = self.schedule.gain(state.theta[1])
+        u_f = K @ np.concatenate([x_f, self.x_w])
+        Phi, Gam = self._discretise(float(dt))
+        self.x_w = Phi @ self.x_w + Gam @ np.concatenate([u_f, x_f[:4]])
+        self.x_fast, self.u_f = x_f, u_f
+        self._gamma_in_use = self.schedule.gamma(state.theta[1])
+        return u_f.copy()
+
+
+class FastLQRController(_FastBase):
+    """Scheduled LQR fast controller (SCLC): u_f = −K_lqr(θ̄2) x_f."""
+
+    def __init__(self, params: ArmParams | None = None, weights: LQRWeights | None = None,
+                 n_grid: int = 13):
+        params = params if params is not None else ArmParams()
+        self.weights = weights if weights is not None else LQRWeights()
+        sp = design_model(params)
+        schedule = GainSchedule.build(lambda t: design_lqr(sp, t, self.weights), n_grid)
+        super().__init__(params, schedule, sp)
+
+    def reset(self) -> None:
+        """Nothing to reset but the last output."""
+        self.u_f = np.zeros(2)
+
+    gamma = float("nan")
+
+    def step(self, state, u_bar, dt: float) -> np.ndarray:
+        """Fast torque u_f [N m]; see :class:`FastHinfController`."""
+        u_bar = self._check(state, u_bar, dt)
+        x_f = self.fast_state(state, u_bar)
+        self.x_fast = x_f
+        self.u_f = self.schedule.gain(state.theta[1]) @ x_f
+        return self.u_f.copy()
+
+
+def make_fast_controller(kind: str, gains: str, params: ArmParams):
+    """Build the fast controller the nodes and the offline loop share.
+
+    Parameters
+    ----------
+    kind : {'hinf', 'lqr'}
+        SNHC's H∞ or SCLC's LQR.
+    gains : {'paper', 'tuned'}
+        Weight set of the H∞ design (LQR has one documented set).
+    params : ArmParams
+        The arm the design believes in; ``modes`` = the plant's modes per link.
+    """
+    if kind == "hinf":
+        if gains not in ("paper", "tuned"):
+            raise ValueError(f"gains: expected 'paper' or 'tuned', got {gains!r}")
+        w = HinfWeights.paper() if gains == "paper" else HinfWeights.tuned()
+        return FastHinfController(params, w)
+    if kind == "lqr":
+        return FastLQRController(params, LQRWeights())
+    raise ValueError(f"fast controller kind: expected 'hinf' or 'lqr', got {kind!r}")
