@@ -2,8 +2,8 @@
 
 import numpy as np
 import pytest
-
 from fem_beam import arm_frequencies, cantilever_frequencies
+
 from flex_plant_sim.linear import natural_frequencies
 from flex_plant_sim.model import ArmModel
 from flex_plant_sim.params import ArmParams

@@ -182,7 +182,7 @@ def test_slow_model_is_rigid_limit():
         p = dataclasses.replace(ArmParams(), k_s=100.0 * scale, EI=1.0 * scale, zeta=0.05)
         model = ArmModel(p)
         sol = solve_ivp(
-            lambda t, y: model.accel(y, u_of(t)), (0, T), np.zeros(model.nx),
+            lambda t, y, model=model: model.accel(y, u_of(t)), (0, T), np.zeros(model.nx),
             method="Radau", rtol=1e-8, atol=1e-10,
         )
         gaps.append(np.abs(sol.y[:2, -1] - slow_theta(p)).max())

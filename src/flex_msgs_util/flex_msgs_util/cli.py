@@ -60,8 +60,13 @@ def cmd_modes(a) -> int:
 
 
 def cmd_design(a) -> int:
-    from flex_fast_hinf.design import HinfWeights, LQRWeights, design_hinf, design_lqr
-    from flex_fast_hinf.design import design_model
+    from flex_fast_hinf.design import (
+        HinfWeights,
+        LQRWeights,
+        design_hinf,
+        design_lqr,
+        design_model,
+    )
 
     p = _params(a.params)
     sp = design_model(p)

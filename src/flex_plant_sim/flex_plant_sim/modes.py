@@ -119,7 +119,7 @@ def clamped_mass_modes(
     grid = np.linspace(1e-3, (n_modes + 1.5) * np.pi, 4000 * (n_modes + 2))
     vals = np.array([_det(g, length, rho, M_t, J_t) for g in grid])
     roots = []
-    for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:]):
+    for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:], strict=False):
         if fa == 0.0 or fa * fb < 0.0:
             roots.append(brentq(_det, a, b, args=(length, rho, M_t, J_t), xtol=1e-14))
         if len(roots) == n_modes:
@@ -136,7 +136,7 @@ def clamped_mass_modes(
 
     shapes = np.empty((3, n_gauss, n_modes))
     tip = np.empty((2, n_modes))
-    for j, (bj, blj) in enumerate(zip(beta, bl)):
+    for j, (bj, blj) in enumerate(zip(beta, bl, strict=False)):
         m = _tip_matrix(blj, length, rho, M_t, J_t)
         # Null vector of the 2x2 frequency matrix: take the row with the larger norm.
         r = m[0] if np.linalg.norm(m[0]) >= np.linalg.norm(m[1]) else m[1]

@@ -41,7 +41,9 @@ class Simulator:
         if int(substeps) != substeps or substeps < 1:
             raise ValueError(f"substeps: expected an integer >= 1, got {substeps!r}")
         if torque_limit is not None and not (math.isfinite(torque_limit) and torque_limit > 0):
-            raise ValueError(f"torque_limit: expected a finite value > 0 [N m], got {torque_limit!r}")
+            raise ValueError(
+                f"torque_limit: expected a finite value > 0 [N m], got {torque_limit!r}"
+            )
         self.model = model
         self.substeps = int(substeps)
         self.torque_limit = torque_limit
@@ -80,7 +82,8 @@ class Simulator:
         if self.torque_limit is not None:
             u = np.clip(u, -self.torque_limit, self.torque_limit)
         self.u_applied = u
-        f = lambda x: self.model.accel(x, u)
+        def f(x):
+            return self.model.accel(x, u)
         h = dt / self.substeps
         x = self.x
         for _ in range(self.substeps):

@@ -70,7 +70,8 @@ class SingularPerturbation:
         Ji = self._J_inv
         # H22 z1 − H21 z3 = −H21 h1 − H22 h2 ;  −H12 z1 + (H11 + J⁻¹) z3 = J⁻¹ū + H11 h1 + H12 h2
         A = np.block([[H22, -H21], [-H12, H11 + Ji]])
-        b = np.concatenate([-H21 @ h1 - H22 @ h2, Ji @ np.asarray(u_bar, float) + H11 @ h1 + H12 @ h2])
+        u_bar = np.asarray(u_bar, float)
+        b = np.concatenate([-H21 @ h1 - H22 @ h2, Ji @ u_bar + H11 @ h1 + H12 @ h2])
         zz = np.linalg.solve(A, b)
         q_bar = np.linalg.solve(self.model.K_w, zz[: self.n])
         delta_bar = np.linalg.solve(self.model.K_s, zz[self.n :])

@@ -1,0 +1,1 @@
+"""Flexible two-link arm plant model, simulator and ROS plant node."""
