@@ -1,0 +1,86 @@
+#!/usr/bin/env bash
+# One-command set-up of the flexarm workspace (idempotent; run from any folder).
+#
+#   1. .venv at the repo root (python3.11: the ros-jazzy-* wheels are cp311 only),
+#   2. pinned dependencies: requirements.txt with constraints.txt,
+#   3. the five ament_python packages under src/ installed *editable* into .venv,
+#   4. `colcon build` of src/ into build/ install/ log/ (proves colcon accepts the workspace),
+#   5. a smoke import of rclpy and flex_plant_sim.
+#
+# Where the console scripts go (checked by experiment with pip 26.3, setuptools 79.0.1 and
+# colcon-core 0.21.3):
+#   - pip builds every package through PEP 517/660 (pip 26 has no legacy `setup.py develop`
+#     path any more: --no-use-pep517 is gone). The entry points become scripts that pip itself
+#     writes into .venv/bin, for editable and for regular installs alike; the setup.cfg
+#     [develop] script_dir / [install] install_scripts options are ignored by pip. So
+#     `.venv/bin/flexarm` (and .venv/bin/plant, trajectory, slow_controller, fast_controller,
+#     torque_summer, recorder) are on the venv's PATH.
+#   - colcon's ament_python build runs `setup.py install --install-scripts <setup.cfg value>`,
+#     so the same entry points land in install/<pkg>/lib/<pkg>/<exe>: the `ros2 run <pkg>
+#     <exe>` layout.
+#   - The editable install maps the python packages to src/*/<pkg>/ (live edits, no
+#     reinstall; a *new* entry point needs this script again). It does NOT install
+#     data_files (share/<pkg>/package.xml, config/*.yaml, the ament index marker): in the venv
+#     find config files through the source tree; the colcon install/ has them under share/.
+#   - --no-build-isolation: the venv's pinned setuptools builds the packages (fast, no
+#     download). setuptools 65.5 that python3.11's venv starts with lacks bdist_wheel, and
+#     colcon-core 0.21 requires setuptools<80, hence the pin setuptools==79.0.1.
+set -euo pipefail
+
+log() { printf 'setup: %s\n' "$*" >&2; }
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+VENV="$ROOT/.venv"
+PACKAGES=(flex_plant_sim flex_trajectory flex_slow_nn flex_fast_hinf flex_msgs_util)
+start=$SECONDS
+
+if [[ ! -x "$VENV/bin/python" ]]; then
+    # $PYTHON if given, else python3 when it is 3.11, else python3.11.
+    py="${PYTHON:-python3}"
+    if [[ -z "${PYTHON:-}" ]] && command -v python3.11 >/dev/null 2>&1 &&
+        ! python3 -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; then
+        py=python3.11
+    fi
+    log "creating .venv with $py"
+    "$py" -m venv "$VENV"
+fi
+if ! "$VENV/bin/python" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+    log "error: .venv is not Python 3.11 (the ROS 2 Jazzy wheels are cp311 only);"
+    log "       remove .venv and re-run with PYTHON=/path/to/python3.11"
+    exit 1
+fi
+
+pip=("$VENV/bin/python" -m pip --disable-pip-version-check)
+log "pip: pinned pip"
+"${pip[@]}" install -q --upgrade pip -c constraints.txt
+log "pip: requirements.txt (constraints.txt)"
+"${pip[@]}" install -q -r requirements.txt -c constraints.txt
+log "pip: flexarm packages (editable)"
+editable=()
+for pkg in "${PACKAGES[@]}"; do editable+=(-e "src/$pkg"); done
+# (the filter only silences setuptools' generic "Editable installation" banner)
+PYTHONWARNINGS="ignore:Editable installation" \
+    "${pip[@]}" install -q --no-build-isolation -c constraints.txt "${editable[@]}"
+
+log "colcon build (build/ install/ log/)"
+colcon_out="$(mktemp)"
+trap 'rm -f "$colcon_out"' EXIT
+if ! "$VENV/bin/colcon" --log-base log build --base-paths src \
+        --build-base build --install-base install \
+        --event-handlers console_direct- console_start_end- >"$colcon_out" 2>&1; then
+    cat "$colcon_out" >&2
+    log "error: colcon build failed (logs in log/latest_build)"
+    exit 1
+fi
+grep -E '^Summary:' "$colcon_out" | sed 's/^/setup: colcon: /' >&2 || true
+
+log "smoke check"
+"$VENV/bin/python" -c 'import rclpy, flex_plant_sim'
+for f in "$VENV/bin/flexarm" "install/flex_plant_sim/lib/flex_plant_sim/plant"; do
+    if [[ ! -x "$f" ]]; then
+        log "error: $f is missing"
+        exit 1
+    fi
+done
+log "done in $((SECONDS - start)) s: run .venv/bin/flexarm, tests with ./scripts/test.sh"

@@ -1,0 +1,1 @@
+"""Fast-subsystem H-infinity/LQR design, controllers and ROS node."""

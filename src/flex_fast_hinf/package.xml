@@ -1,0 +1,23 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>flex_fast_hinf</name>
+  <version>0.1.0</version>
+  <description>Fast-subsystem H-infinity / LQR state-feedback design and controllers and the ROS fast-controller node.</description>
+  <maintainer email="flexarm@example.com">flexarm maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <!-- python-control and slycot have no rosdep keys; they come from requirements.txt (pip). -->
+  <exec_depend>flex_plant_sim</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

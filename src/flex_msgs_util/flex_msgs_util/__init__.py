@@ -1,0 +1,1 @@
+"""Message helpers, MCAP recording, summer/recorder nodes and the flexarm CLI."""

@@ -1,0 +1,1 @@
+"""Slow-subsystem (rigid) controllers and the ROS slow-controller node."""

@@ -1,0 +1,1 @@
+"""Quintic joint-space reference trajectories and the ROS trajectory node."""
