@@ -41,7 +41,8 @@ class HinfWeights:
     """Weights of the H∞ fast design.
 
     W_t(s) = wt_gain s² / (s + wt_corner)² on each control channel,
-    W_s(s) = ws_gain / (s + ws_pole) on each fast output, B_w = bw_fraction · [0; A21].
+    W_s(s) = ws_gain / (s + ws_pole) on each fast output, B_w = bw_fraction · [0; A21],
+    and (our extension, 0 in the paper's set) ``rate_weight`` · ż appended to z.
     """
 
     wt_gain: float = 25.0
@@ -49,6 +50,7 @@ class HinfWeights:
     ws_gain: float = 5.0  # [1/s]
     ws_pole: float = 0.01  # [rad/s]
     bw_fraction: float = 0.01
+    rate_weight: float = 0.0  # [s] static weight on ż in z (our extension; 0 = the paper's)
     name: str = "paper"
 
     @classmethod
@@ -58,15 +60,19 @@ class HinfWeights:
 
     @classmethod
     def tuned(cls) -> HinfWeights:
-        """Our tuned weights: the control weight's corner moved above the joint modes.
+        """Our tuned weights (evidence: README "Parameter sets" and the closing note).
 
-        With the paper's W_t the control is weighted 25× at and above 10 rad/s, where every
-        flexible mode of this arm lies (13.6 to 918 rad/s), so the optimal design leaves
-        them undamped. Moving the corner to 2000 rad/s and lowering the gain to 0.01 makes
-        control cheap across the flexible band and expensive only beyond the 1 kHz loop's
-        reach. Evidence in the closing note and ``flexarm design``.
+        The paper's W_t weights control 25x at and above 10 rad/s, where every flexible mode
+        of this arm lies (13.6 to 918 rad/s): γ_opt = 2.9e3 and the fast modes stay undamped
+        (ζ ≈ 3e-8). Here: W_t = s²/(s + 100)² (control cheap below 100 rad/s, weighted 1
+        beyond, so the loop keeps out of the 1 kHz sampler's reach), W_s = 1000/(s + 100)
+        (deflections weighted 10 up to 100 rad/s), and a static weight 1 s on the rates ż:
+        without it the optimum is set by the static deflection floor (two torques cannot
+        cancel a constant disturbance in four coordinates) and leaves the modes with
+        ζ ≈ 1e-4, which the sampled loop on the 2-mode plant does not survive.
         """
-        return cls(wt_gain=0.01, wt_corner=2000.0, name="tuned")
+        return cls(wt_gain=1.0, wt_corner=100.0, ws_gain=1000.0, ws_pole=100.0,
+                   bw_fraction=0.01, rate_weight=1.0, name="tuned")
 
     def wt(self):
         """State-space realisation of W_t (SISO)."""
@@ -160,7 +166,12 @@ def design_hinf(sp: SingularPerturbation, theta2: float, weights: HinfWeights,
     Bw = np.vstack([np.zeros((n, n)), weights.bw_fraction * A[n:, :n]])
     Cy = np.hstack([np.eye(n), np.zeros((n, n))])
     Ag, B1, B2, C1, D12 = sy.augment_weights(A, Bw, B, Cy, weights.wt(), weights.ws())
-    res = sy.hinf_sf_synthesis(Ag, B1, B2, C1, D12)
+    if weights.rate_weight > 0:
+        rows = np.zeros((n, Ag.shape[0]))
+        rows[:, n : 2 * n] = weights.rate_weight * np.eye(n)
+        C1 = np.vstack([C1, rows])
+        D12 = np.vstack([D12, np.zeros((n, D12.shape[1]))])
+    res = sy.hinf_sf_synthesis(Ag, B1, B2, C1, D12, gamma_max=1e7)
     if not res.ok:
         raise RuntimeError(f"H∞ design at theta2 = {theta2:.3f} rad failed: {res.reason}")
     L = np.eye(Ag.shape[0]) if measured is None else np.asarray(measured, float)
@@ -197,19 +208,34 @@ class GainSchedule:
         Ordered by θ̄2 over [0, π].
     """
 
-    def __init__(self, designs):
+    def __init__(self, designs, failed=()):
         self.designs = list(designs)
+        #: (θ̄2, reason) of grid points where no admissible design exists; gain() holds the
+        #: nearest admissible design there (clamped interpolation).
+        self.failed = list(failed)
+        if len(self.designs) < 2:
+            raise RuntimeError(f"gain schedule: fewer than 2 admissible designs ({self.failed})")
         self.grid = np.array([d.theta2 for d in self.designs])
         self._K = np.array([d.K_m for d in self.designs])
 
     @classmethod
     def build(cls, design_fn, n_grid: int = 13):
-        """Compute ``design_fn(theta2)`` on ``n_grid`` points of [0, π] (start-up cost)."""
-        return cls([design_fn(t) for t in np.linspace(0.0, np.pi, n_grid)])
+        """Compute ``design_fn(theta2)`` on ``n_grid`` points of [0, π] (start-up cost).
+
+        Points whose design raises RuntimeError (no admissible γ) are recorded in
+        ``failed`` and left out of the schedule.
+        """
+        designs, failed = [], []
+        for t in np.linspace(0.0, np.pi, n_grid):
+            try:
+                designs.append(design_fn(t))
+            except RuntimeError as exc:
+                failed.append((float(t), str(exc)))
+        return cls(designs, failed)
 
     def gain(self, theta2: float) -> np.ndarray:
         """Interpolated K_m at θ̄2 [rad]."""
-        t = _fold(theta2)
+        t = float(np.clip(_fold(theta2), self.grid[0], self.grid[-1]))
         i = int(np.clip(np.searchsorted(self.grid, t) - 1, 0, len(self.grid) - 2))
         a = (t - self.grid[i]) / (self.grid[i + 1] - self.grid[i])
         return (1.0 - a) * self._K[i] + a * self._K[i + 1]

@@ -147,11 +147,11 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3,
 def loop_spectral_radius(stack: Stack, theta2: float, dt: float = 1e-3, eps: float = 1e-7):
     """Linearise the sampled-data composite loop about rest at θ = [0, θ2].
 
-    The one-period map x_k → x_k+1 (slow step, fast step, sum, plant step with ZOH) is
-    differentiated by central differences with the controllers' memory cleared at each
-    evaluation (the NN weights stay at zero: its PD + robust term; the H∞ weight filters at
-    zero), giving the loop's Jacobian on the plant state. A spectral radius below 1 means the
-    loop is locally stable at that posture.
+    The one-period map (slow step, fast step, sum, plant step with ZOH) on the plant state
+    and the fast controller's own states (the H∞ weight filters, ``fast.x_w``, when it has
+    them) is differentiated by central differences. The NN weights stay at zero (its
+    PD + robust term: the weights adapt on the slow time scale). A spectral radius below 1
+    means the loop is locally stable at that posture.
 
     Returns
     -------
@@ -162,29 +162,35 @@ def loop_spectral_radius(stack: Stack, theta2: float, dt: float = 1e-3, eps: flo
     growth : float
         Its growth rate ln|λ| / dt [1/s] (negative: decaying).
     """
-    sim = stack.sim
+    sim, fast = stack.sim, stack.fast
     model = sim.model
-    x0 = np.zeros(model.nx)
+    n_c = len(getattr(fast, "x_w", ()))
+    x0 = np.zeros(model.nx + n_c)
     x0[1] = theta2
     x0[model.slices["alpha"]] = x0[model.slices["theta"]]
     ref = Reference(t=0.0, pos=x0[:2].copy(), vel=np.zeros(2), acc=np.zeros(2))
 
-    def one_period(x):
+    def one_period(z):
         stack.slow.reset()
-        stack.fast.reset()
+        fast.reset()
+        x = z[: model.nx]
+        if n_c:
+            fast.x_w = z[model.nx :].copy()
         state = ArmState.from_vector(x, model.m)
         u_bar = stack.slow.step(state, ref, dt)
-        u = stack.summer.step(u_bar, stack.fast.step(state, u_bar, dt))
+        u = stack.summer.step(u_bar, fast.step(state, u_bar, dt))
         sim.reset(x)
-        return sim.step(u, dt)
+        x_next = sim.step(u, dt)
+        return np.concatenate([x_next, fast.x_w]) if n_c else x_next
 
-    J = np.empty((model.nx, model.nx))
-    for i in range(model.nx):
-        e = np.zeros(model.nx)
+    n = len(x0)
+    J = np.empty((n, n))
+    for i in range(n):
+        e = np.zeros(n)
         e[i] = eps
         J[:, i] = (one_period(x0 + e) - one_period(x0 - e)) / (2 * eps)
     stack.slow.reset()
-    stack.fast.reset()
+    fast.reset()
     sim.reset()
     lam = np.linalg.eigvals(J)
     top = lam[np.argmax(np.abs(lam))]
