@@ -13,7 +13,6 @@ from flex_fast_hinf.design import (
     design_lqr,
     design_model,
 )
-from flex_fast_hinf.synthesis import closed_loop_hinf_norm
 from flex_msgs_util.closed_loop import build_stack, loop_spectral_radius, run_offline
 from flex_plant_sim.params import ArmParams
 
@@ -38,7 +37,8 @@ def test_tuned_hinf_design_checks_at_every_scheduled_theta2(tuned_controller):
         assert d.poles.real.max() < 0  # closed loop Hurwitz
         Ag, B1, B2, C1, D12 = d.plant
         # Independent norm (python-control / slycot ab13dd) of the closed loop.
-        sys_cl = control.ss(Ag + B2 @ d.K, B1, C1 + D12 @ d.K, np.zeros((C1.shape[0], B1.shape[1])))
+        D_cl = np.zeros((C1.shape[0], B1.shape[1]))
+        sys_cl = control.ss(Ag + B2 @ d.K, B1, C1 + D12 @ d.K, D_cl)
         n_ctrl = control.linfnorm(sys_cl)[0]
         assert n_ctrl == pytest.approx(d.hinf_norm, rel=1e-4)
         assert n_ctrl <= d.gamma * (1 + 1e-6)
