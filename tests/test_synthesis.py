@@ -208,15 +208,16 @@ def _hinfsyn_full_information(A, B1, B2, C1, D12, eta=1e-4):
     return gam, control.linfnorm(CL)[0], rcond
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 4, 5, 7, 8])
+@pytest.mark.parametrize("seed", [0, 1, 2, 4, 5, 8, 9, 11])
 def test_mimo_optimum_against_hinfsyn(seed):
     """MIMO, D12' C1 != 0: gamma_opt against slycot's output-feedback ``hinfsyn``.
 
     hinfsyn needs D21 of full row rank, so the full state is measured with a small noise,
     y = x + eta v (v an extra disturbance that does not enter the state), eta = 1e-4.  The
     output-feedback optimum is >= the state-feedback one and tends to it as eta -> 0
-    (observed gap ~1e-5 .. 3e-3, the latter being sb10ad's own gamma-iteration tolerance;
-    eta = 1e-5 made sb10ad very slow).  Seeds 3 and 10 are left out: there sb10ad's
+    (observed gap 5e-6 .. 1.5e-4 on these seeds; sb10ad's gamma iteration is itself only
+    ~1e-3 accurate, 2.5e-3 on seed 7, which is also left out because sb10ad takes ~30 s on
+    it; eta = 1e-5 made sb10ad very slow).  Seeds 3 and 10 are left out: there sb10ad's
     X-Riccati is singular (rcond ~1e-16) and it reports a gamma below the state-feedback
     infimum (see ``test_hinfsyn_failure_is_caught_by_linfnorm``).
     """
@@ -241,10 +242,11 @@ def test_hinfsyn_failure_is_caught_by_linfnorm(seed):
     above it.  This is why designs are verified with the achieved norm, not a claim.
     """
     plant = _random_plant(seed)
-    gam_of, cl_of, rcond = _hinfsyn_full_information(*plant)
+    _, cl_of, _ = _hinfsyn_full_information(*plant)
     res = hinf_sf_synthesis(*plant, rtol=1e-7)
     assert res.ok, res.reason
-    assert rcond[2] < 1e-10 and gam_of < res.gamma_opt
+    # (with slycot 0.7.1 / control 0.10.2: rcond[2] ~ 1e-16 and gam_of < res.gamma_opt;
+    # not asserted, it is slycot's behaviour, not ours)
     assert cl_of >= res.gamma_opt * (1 - 1e-6)
 
 
