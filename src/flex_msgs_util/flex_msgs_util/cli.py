@@ -115,8 +115,23 @@ def cmd_sweep(a) -> int:
     return 0
 
 
+def _stack_modules():
+    try:
+        from . import runner, stack
+    except ImportError:
+        _err("the ROS stack run is not on this branch yet (issue 4); "
+             "use `flexarm compare --offline`")
+        return None
+    return runner, stack
+
+
 def cmd_run(a) -> int:
-    from . import report, runner, stack
+    from . import report
+
+    mods = _stack_modules()
+    if mods is None:
+        return 2
+    runner, stack = mods
 
     _params(a.params)  # fail early, with a message, on a bad file
     out = Path(a.out)
@@ -147,8 +162,12 @@ def cmd_bag(a) -> int:
                           clock=a.clock)
         print(json.dumps(_jsonable(counts)), file=sys.stderr)
     else:
-        from . import report, stack
+        from . import report
 
+        mods = _stack_modules()
+        if mods is None:
+            return 2
+        stack = mods[1]
         samples = stack.bag_to_samples(a.path)
         files = report.plot_figures({Path(a.path).name: samples}, Path(a.out))
         print("\n".join(str(f) for f in files), file=sys.stderr)
