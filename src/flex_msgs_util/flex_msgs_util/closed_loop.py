@@ -109,13 +109,21 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3,
     rec = {k: [] for k in ("t", "x", "theta_d", "theta_d_dot", "u_bar", "u_f", "u", "e_f",
                            "z_norm", "tip", "tip_deflection", "energy")}
     diverged = False
+    reason = ""
     for k in range(n + 1):
         t = k * dt
         state = sim.state
         ref = stack.trajectory.sample(t)
-        u_bar = stack.slow.step(state, ref, dt)
-        u_f = stack.fast.step(state, u_bar, dt)
-        u = stack.summer.step(u_bar, u_f)
+        try:
+            u_bar = stack.slow.step(state, ref, dt)
+            u_f = stack.fast.step(state, u_bar, dt)
+            u = stack.summer.step(u_bar, u_f)
+        except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
+            # A divergent run ends here with non-finite signals: recorded, not raised.
+            if np.all(np.isfinite(sim.x)) and np.abs(sim.x).max() < 1e6:
+                raise
+            diverged, reason = True, f"t = {t:.3f} s: {exc}"
+            break
         rec["t"].append(t)
         rec["x"].append(sim.x.copy())
         rec["theta_d"].append(ref.pos)
@@ -131,15 +139,16 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3,
         if k == n:
             break
         if np.abs(sim.x[:2] - ref.pos).max() > stop_on_divergence:
-            diverged = True
+            diverged, reason = True, f"t = {t:.3f} s: |theta - theta_d| > {stop_on_divergence} rad"
             break
         try:
             sim.step(u, dt)
-        except FloatingPointError:
-            diverged = True
+        except (FloatingPointError, np.linalg.LinAlgError) as exc:
+            diverged, reason = True, f"t = {t:.3f} s: {exc}"
             break
     out = {k: np.asarray(v) for k, v in rec.items()}
     out["diverged"] = diverged
+    out["divergence"] = reason
     out["modes"] = model.m
     return out
 
