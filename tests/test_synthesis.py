@@ -300,6 +300,30 @@ def test_are_trap_below_optimum_indefinite_solution():
     assert not r1.ok and "positive semidefinite" in r1.reason
 
 
+def test_non_stabilising_solution_is_rejected():
+    """a = -1, 1/sqrt(2) < gamma < 1: BOTH roots of the scalar ARE are positive.
+
+    (gamma^-2 - 1) P^2 + 2 a P + 1 = 0 has roots P = (-a -+ sqrt(a^2 - c))/c, c = gamma^-2 - 1;
+    both are > 0, both make A + B2 K = a - P Hurwitz and both have zero residual.  Only the
+    smaller one is the stabilising solution (A + B2 K + gamma^-2 B1 B1' P = a + c P < 0);
+    the acceptance checks must tell them apart.
+    """
+    from flex_fast_hinf.synthesis import DEFAULT_TOLERANCES, _assess
+
+    a, g = -1.0, 0.8
+    c = g**-2 - 1
+    p_small, p_large = ((-a + np.array([-1.0, 1.0]) * np.sqrt(a * a - c)) / c)
+    assert 0 < p_small < p_large and a - p_large < 0 and a + c * p_large > 0
+    args = (np.array([[a]]), np.array(B1_S), np.array(B2_S), np.array(C1_S), np.array(D12_S), g)
+    good = _assess(*args, np.array([[p_small]]), 1.0, 1.0, [], DEFAULT_TOLERANCES)
+    bad = _assess(*args, np.array([[p_large]]), 1.0, 1.0, [], DEFAULT_TOLERANCES)
+    assert good.ok, good.reason
+    assert not bad.ok and bad.reason.startswith("P not stabilising"), bad.reason
+    assert bad.residual < 1e-14 and bad.min_eig_P > 0 and bad.cl_abscissa < 0
+    assert hinf_sf_riccati(a, B1_S, B2_S, C1_S, D12_S, g).P[0, 0] == pytest.approx(p_small)
+    assert hinf_sf_riccati_are(a, B1_S, B2_S, C1_S, D12_S, g).P[0, 0] == pytest.approx(p_small)
+
+
 @pytest.mark.parametrize("name", ["random_0", "random_1", "stiff_weighted"])
 def test_both_methods_reject_below_optimum_mimo(name):
     plant = PLANTS[name]
@@ -330,6 +354,16 @@ def test_accepted_design_properties(name):
                 for w in ws)
     assert sweep <= achieved * (1 + 1e-8)
     assert np.max(np.linalg.eigvals(A_cl).real) < 0
+    # P solves the Riccati equation as written in the design note (untransformed form)
+    Pi = D12.T @ D12
+    F = res.P @ B2 + C1.T @ D12
+    terms = [A.T @ res.P, res.P @ A, C1.T @ C1, -F @ np.linalg.inv(Pi) @ F.T,
+             res.gamma**-2 * res.P @ B1 @ B1.T @ res.P]
+    ric = np.linalg.norm(sum(terms)) / sum(np.linalg.norm(t) for t in terms)
+    assert ric < 1e-10
+    np.testing.assert_allclose(res.K, -np.linalg.inv(Pi) @ F.T, rtol=1e-9,
+                               atol=1e-12 * np.abs(res.K).max())
+    np.testing.assert_array_equal(res.P, res.P.T)  # symmetrised
     eig_P = np.linalg.eigvalsh(res.P)
     if name == "stiff_weighted":
         # P >= 0; its smallest eigenvalues (velocity directions of 1e3 rad/s modes) sit at
@@ -341,6 +375,26 @@ def test_accepted_design_properties(name):
         g = res.gamma_opt * (1 + extra)
         assert closed_loop_hinf_norm(A, B1, B2, C1, D12,
                                      hinf_sf_riccati(A, B1, B2, C1, D12, g).K) <= g
+
+
+def test_tolerances_are_applied():
+    """Each acceptance tolerance is wired to its check (tightened, it rejects)."""
+    plant = PLANTS["random_0"]
+    g = 1.5 * hinf_sf_synthesis(*plant).gamma_opt
+    schur, are = hinf_sf_riccati(*plant, g), hinf_sf_riccati_are(*plant, g)
+    assert schur.ok and are.ok and schur.residual < 1e-12 and are.residual < 1e-12
+    # imag_tol = 1 flags every eigenvalue (|Re lambda| <= |lambda|)
+    tight = [
+        (hinf_sf_riccati, "res_tol", schur.residual / 2, "residual"),
+        (hinf_sf_riccati_are, "res_tol", are.residual / 2, "residual"),
+        (hinf_sf_riccati, "cond_max", schur.x1_cond / 2, "X1"),
+        (hinf_sf_riccati, "imag_tol", 1.0, "imaginary"),
+        (hinf_sf_riccati_are, "imag_tol", 1.0, "imaginary"),
+    ]
+    for func, kw, value, word in tight:
+        r = func(*plant, g, **{kw: value})
+        assert not r.ok and word in r.reason, (func.__name__, kw, r.reason)
+    assert hinf_sf_riccati_are(*plant, g, cond_max=1.0).ok  # no X1 in the ARE route
 
 
 def test_synthesis_margin_and_failures():
@@ -486,25 +540,39 @@ def test_tf_to_ss_siso():
     assert A.shape == (1, 1) and A[0, 0] == pytest.approx(-0.01)
 
 
-def test_augment_weights_frequency_response():
+@pytest.mark.parametrize(
+    "wt, ws",
+    [
+        (([25.0, 0.0, 0.0], [1.0, 20.0, 100.0]), ([5.0], [1.0, 0.01])),  # the paper's
+        (([2.0, 2.0], [1.0, 10.0]), ([1.0, 3.0], [1.0, 3.0, 2.0])),  # 1-state Wt, 2-state Ws
+    ],
+)
+def test_augment_weights_frequency_response(wt, ws):
     rng = np.random.default_rng(11)
     n, nw, nu, ny = 4, 3, 2, 3
     A = rng.standard_normal((n, n)) - 2 * np.eye(n)
     Bw = rng.standard_normal((n, nw))
     Bu = rng.standard_normal((n, nu))
     Cy = rng.standard_normal((ny, n))
-    wt = ([25.0, 0.0, 0.0], [1.0, 20.0, 100.0])
-    ws = ([5.0], [1.0, 0.01])
     Wt, Ws = tf_to_ss_siso(*wt), tf_to_ss_siso(*ws)
+    kt, ks = len(wt[1]) - 1, len(ws[1]) - 1
     Ag, B1g, B2g, C1g, D12g = augment_weights(A, Bw, Bu, Cy, Wt, Ws)
-    N = n + 2 * nu + 1 * ny
+    N = n + kt * nu + ks * ny
     assert Ag.shape == (N, N) and B1g.shape == (N, nw) and B2g.shape == (N, nu)
     assert C1g.shape == (nu + ny, N) and D12g.shape == (nu + ny, nu)
-    # state order: [x, Wt on u1 (2), Wt on u2 (2), Ws on y1, Ws on y2, Ws on y3]
-    np.testing.assert_array_equal(B2g[n:n + 2, 0], Wt[1][:, 0])
-    np.testing.assert_array_equal(B2g[n:n + 2, 1], 0.0)
-    np.testing.assert_array_equal(B2g[n + 2:n + 4, 1], Wt[1][:, 0])
-    np.testing.assert_array_equal(Ag[n + 4:, :n], Cy * Ws[1][0, 0])
+    # state order: [x, Wt on u1 (kt), Wt on u2 (kt), Ws on y1 (ks), Ws on y2, Ws on y3]
+    np.testing.assert_array_equal(B2g[n:n + kt, 0], Wt[1][:, 0])
+    np.testing.assert_array_equal(B2g[n:n + kt, 1], 0.0)
+    np.testing.assert_array_equal(B2g[n + kt:n + 2 * kt, 1], Wt[1][:, 0])
+    o = n + nu * kt
+    for i in range(ny):
+        np.testing.assert_array_equal(Ag[o + i * ks:o + (i + 1) * ks, :n],
+                                      Ws[1] @ Cy[i:i + 1])
+    # channel-by-channel check of the state order: z for y_i only sees the Ws copy of y_i
+    for i in range(ny):
+        block = C1g[nu + i, o:]
+        assert np.count_nonzero(block[: i * ks]) == 0
+        assert np.count_nonzero(block[(i + 1) * ks:]) == 0
     for s in (0.05j, 1j, 7j, 100j, 0.5 + 2j):
         Gg = C1g @ np.linalg.solve(s * np.eye(N) - Ag, np.hstack([B1g, B2g]))
         Gg[:, nw:] += D12g

@@ -24,6 +24,7 @@ Conventions: the H-infinity gain is returned with the sign ``u = K x`` (as in th
 from __future__ import annotations
 
 import dataclasses
+import types
 from dataclasses import dataclass
 
 import numpy as np
@@ -42,14 +43,14 @@ __all__ = [
     "tf_to_ss_siso",
 ]
 
-#: Default acceptance tolerances (see :func:`hinf_sf_riccati`).
-DEFAULT_TOLERANCES = {
+#: Default acceptance tolerances (see :func:`hinf_sf_riccati`); read-only.
+DEFAULT_TOLERANCES = types.MappingProxyType({
     "imag_tol": 1e-8,
     "cond_max": 1e12,
     "sym_tol": 1e-6,
     "psd_tol": 1e-9,
     "res_tol": 1e-8,
-}
+})
 
 
 @dataclass(frozen=True)
@@ -220,7 +221,12 @@ def _strictly_stable(eigs, norm, tol):
 
 
 def _assess(A, B1, B2, C1, D12, gamma, P, ham_margin, x1_cond, failures, tol):
-    """Gain, residual and acceptance checks common to both Riccati solvers."""
+    """Gain, residual and acceptance checks common to both Riccati solvers.
+
+    ``failures`` are the solver-specific failed checks so far; the result's ``ok`` is True
+    only if there are none and ``P`` passes the residual, ``P >= 0``, ``A + B2 K`` Hurwitz
+    and stabilising-solution checks.
+    """
     n = A.shape[0]
     Pi = D12.T @ D12
     if not np.all(np.isfinite(P)):
@@ -231,23 +237,29 @@ def _assess(A, B1, B2, C1, D12, gamma, P, ham_margin, x1_cond, failures, tol):
     F = P @ B2 + C1.T @ D12
     K = -np.linalg.solve(Pi, F.T)
     G = P @ B1
-    terms = [A.T @ P, P @ A, C1.T @ C1, -F @ np.linalg.solve(Pi, F.T), gamma**-2 * (G @ G.T)]
-    ric = sum(terms)
-    scale = sum(np.linalg.norm(t, "fro") for t in terms)
-    residual = float(np.linalg.norm(ric, "fro") / scale) if scale > 0 else 0.0
+    with np.errstate(over="ignore", invalid="ignore"):  # a garbage P may overflow here
+        terms = [A.T @ P, P @ A, C1.T @ C1, -F @ np.linalg.solve(Pi, F.T),
+                 gamma**-2 * (G @ G.T)]
+        ric = sum(terms)
+        scale = sum(np.linalg.norm(t, "fro") for t in terms)
+        residual = float(np.linalg.norm(ric, "fro") / scale) if scale > 0 else 0.0
+    if not np.isfinite(residual):
+        residual = float("inf")
     eig_P = np.linalg.eigvalsh(P)
     min_eig = float(eig_P[0])
     norm_P = float(np.max(np.abs(eig_P)))
     A_cl = A + B2 @ K
-    cl_abs = float(np.max(np.linalg.eigvals(A_cl).real))
-    wc_abs = float(np.max(np.linalg.eigvals(A_cl + gamma**-2 * (B1 @ G.T)).real))
+    A_wc = A_cl + gamma**-2 * (B1 @ G.T)
+    finite = bool(np.all(np.isfinite(A_cl)) and np.all(np.isfinite(A_wc)))
+    eig_cl = np.linalg.eigvals(A_cl) if finite else np.array([np.nan])
+    cl_abs = float(np.max(eig_cl.real))
+    wc_abs = float(np.max(np.linalg.eigvals(A_wc).real)) if finite else np.nan
     fails = list(failures)
     if not residual < tol["res_tol"]:
         fails.append(f"Riccati residual {residual:.3g} >= {tol['res_tol']:.3g}")
     if min_eig < -tol["psd_tol"] * norm_P:
         fails.append(f"P not positive semidefinite (min eig {min_eig:.3g}, ||P|| {norm_P:.3g})")
-    if not np.all(np.isfinite(A_cl)) or not _strictly_stable(np.linalg.eigvals(A_cl),
-                                                          np.linalg.norm(A_cl, 1), tol):
+    if not finite or not _strictly_stable(eig_cl, np.linalg.norm(A_cl, 1), tol):
         fails.append(f"A + B2 K not Hurwitz (max Re eig {cl_abs:.3g})")
     if not wc_abs < 0.0:
         fails.append(f"P not stabilising: A + B2 K + B1 B1' P / gamma^2 has max Re eig "
@@ -416,8 +428,9 @@ def hinf_sf_riccati_are(A, B1, B2, C1, D12, gamma, **tolerances):
     Returns
     -------
     HinfSFResult
-        With ``x1_cond = NaN``.  If SciPy raises :class:`numpy.linalg.LinAlgError`, ``P``
-        is NaN-filled, ``ok`` is False and ``reason`` holds SciPy's message.
+        With ``x1_cond = NaN``.  If SciPy raises (:class:`numpy.linalg.LinAlgError` or
+        :class:`ValueError`), ``P`` is NaN-filled, ``ok`` is False and ``reason`` holds
+        SciPy's message.
     """
     A, B1, B2, C1, D12 = _check_plant(A, B1, B2, C1, D12)
     gamma = _check_gamma(gamma)
@@ -452,8 +465,10 @@ def hinf_sf_synthesis(A, B1, B2, C1, D12, gamma_max=1e4, rtol=1e-4, margin=0.05,
     r"""Near-optimal H-infinity state feedback by bisection on ``gamma``.
 
     The admissible set :math:`\{\gamma : \text{hinf\_sf\_riccati}(\dots, \gamma).ok\}` is
-    an interval :math:`[\gamma_{opt}, \infty)` (or :math:`(\gamma_{opt}, \infty)`) in exact
-    arithmetic.  The search
+    the interval :math:`(\gamma_{opt}, \infty)` in exact arithmetic (at the infimum itself the
+    Hamiltonian has imaginary-axis eigenvalues or ``X1`` is singular, so it is rejected even
+    when a static gain attains it); numerically the checks reject a thin slice above it.
+    The search
 
     1. evaluates :math:`\gamma_k = \gamma_{low}\, g^k` (``g = growth``) until one is
        admissible (``gamma_hi``) or ``gamma_max`` is exceeded;
@@ -465,7 +480,8 @@ def hinf_sf_synthesis(A, B1, B2, C1, D12, gamma_max=1e4, rtol=1e-4, margin=0.05,
     The margin matters: as :math:`\gamma \downarrow \gamma_{opt}`, :math:`P` and :math:`K`
     typically grow without bound (``X1`` becomes singular) and the closed loop gets a
     very fast, poorly damped pole; 5 % above the optimum keeps ``P`` well conditioned and
-    the gains moderate at a small loss of attenuation.
+    the gains moderate at a small loss of attenuation.  About 25 Riccati solves are needed
+    with the defaults.
 
     Parameters
     ----------
@@ -500,6 +516,14 @@ def hinf_sf_synthesis(A, B1, B2, C1, D12, gamma_max=1e4, rtol=1e-4, margin=0.05,
     ------
     ValueError
         On malformed plant matrices (see :func:`hinf_sf_riccati`) or search parameters.
+
+    Notes
+    -----
+    For stiff structural models (modes near 1e3 rad/s) ``P`` is badly scaled: its
+    eigenvalues in the velocity directions can sit at the rounding level of ``||P||`` (only
+    ``P >= 0`` is then numerically meaningful).  The result is still accepted and its
+    closed-loop norm verifies with :func:`closed_loop_hinf_norm`; scaling the states
+    (e.g. velocities by the modal frequency, or the fast time scale) improves it.
     """
     A, B1, B2, C1, D12 = _check_plant(A, B1, B2, C1, D12)
     gamma_max = _check_gamma(gamma_max, "gamma_max")
