@@ -94,9 +94,10 @@ def test_paper_nn_gains_are_unstable_sampled():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("controller, bound", [("snhc", 0.02), ("sclc", 0.02)])
+@pytest.mark.parametrize("controller, bound", [("snhc", 0.03), ("sclc", 0.015)])
 def test_closed_loop_tracks_paper_scenario(controller, bound):
-    """Measured: SNHC max |e| 8.0e-3 rad, SCLC 7.3e-3 rad over 6 s (bound 0.02 rad)."""
+    """Measured over 6 s: SNHC max |e| 0.0195 rad (final 4.1e-3, 1.9e-3), SCLC 7.3e-3 rad
+    (final 6.6e-4, 4.7e-4); bounds are 1.5-2x those, final errors below 0.01 rad."""
     out = run_offline(build_stack(controller, "tuned"), duration=6.0)
     assert not out["diverged"]
     e = out["theta_d"] - out["x"][:, :2]

@@ -11,8 +11,14 @@ from .core import ComputedTorqueController, NNController, NNGains
 __all__ = ["TUNED_NN_GAINS", "make_slow_controller", "nn_gains"]
 
 #: Our tuned NN set (see README "Parameter sets" for the evidence behind it). The paper's
-#: set is :class:`NNGains`' defaults.
-TUNED_NN_GAINS = dict(K_D=(2.5, 2.5), K_z=(0.01, 0.01), Lambda=(1.5, 1.5), Z_M=1.0)
+#: set is :class:`NNGains`' defaults. K_z and Z_M are cut so that the gain on e_f
+#: (≈ 2.5 N m s/rad) keeps K·h/M well below 2. The learning rates trade tracking during the
+#: motion against drift afterwards (peak |e| [mrad] in 0-4 / 4-6 / 6-8 s, 8 s runs):
+#: F = G = 12: 4.0 / 8.0 / 60 (grows), F = G = 4: 8.5 / 12 / 10.5 (bounded, not decaying),
+#: F = G = 1: 19.5 / 16 / 7.5 (decays). K_D = 5, Λ = 3 diverges. Leakage κ up to 1 does not
+#: stop the growth at F = 12.
+TUNED_NN_GAINS = dict(K_D=(2.5, 2.5), K_z=(0.01, 0.01), Lambda=(1.5, 1.5), Z_M=1.0,
+                      F=1.0, G=1.0)
 
 #: SCLC slow bandwidth ω_n [rad/s] (our choice: the paper gives none; below the first
 #: flexible frequency of the arm, 13.6 rad/s with the rotors free).
