@@ -1007,7 +1007,9 @@ def compare(out_dir, gains: str = "tuned", duration: float = 6.0, also_paper: bo
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     sets = [gains] + (["paper"] if also_paper and gains != "paper" else [])
-    spec = [(c, g, duration) for g in sets for c in ("snhc", "sclc")]
+    # SCLC has one parameter set (the paper gives none): run it once, report it in every set.
+    spec = [(c, g, duration) for g in sets for c in ("snhc", "sclc")
+            if c == "snhc" or g == sets[0]]
     if progress:
         _log(f"compare: {len(spec)} runs of {duration:g} s on {jobs} process(es)")
     results = run_jobs(spec, jobs, progress, "compare")
@@ -1015,7 +1017,7 @@ def compare(out_dir, gains: str = "tuned", duration: float = 6.0, also_paper: bo
     for g in sets:
         runs, mets, errors, timing = {}, {}, {}, {}
         for (c, gg, _), res in zip(spec, results, strict=True):
-            if gg != g:
+            if gg != g and c != "sclc":
                 continue
             name = c.upper()
             timing[name] = dict(build_s=res["build_s"], run_s=res["run_s"])
