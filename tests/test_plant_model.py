@@ -285,3 +285,16 @@ def test_torque_limit_clips():
     sim.reset()
     sim.step([10.0, -10.0], 1e-3)
     assert np.allclose(sim.u_applied, [0.5, -0.5])
+
+
+@pytest.mark.parametrize("modes, J_h", [(1, 0.0), (2, 0.0), (3, 0.01), (4, 0.0)])
+def test_moment_form_equals_point_form(modes, J_h):
+    """M and h from link moments (used by the simulator) vs Σ ρ w Jᵀ(J, J̇Q̇) over points."""
+    model = ArmModel(ArmParams(modes=modes, J_h=J_h))
+    for _ in range(5):
+        theta, q = random_config(model)
+        Qd = RNG.normal(0, 1.0, model.nq)
+        assert np.allclose(model.mass_matrix(theta, q), model.mass_matrix_points(theta, q),
+                           rtol=1e-12, atol=1e-13)
+        assert np.allclose(model.bias(theta, q, Qd[:2], Qd[2:]),
+                           model.bias_points(theta, q, Qd[:2], Qd[2:]), rtol=1e-11, atol=1e-12)

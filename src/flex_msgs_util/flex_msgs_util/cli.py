@@ -59,6 +59,14 @@ def cmd_modes(a) -> int:
     return 0
 
 
+def cmd_pulse(a) -> int:
+    from flex_plant_sim.demo import plot_pulse
+
+    path = plot_pulse(Path(a.out), _params(a.params), torque=a.torque, width=a.width)
+    print(json.dumps({"figure": str(path)}))
+    return 0
+
+
 def cmd_design(a) -> int:
     from flex_fast_hinf.design import (
         HinfWeights,
@@ -196,6 +204,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--params", help="arm parameter YAML")
     s.add_argument("--json", action="store_true")
     s.set_defaults(func=cmd_modes)
+
+    s = sub.add_parser("pulse", help="open-loop torque pulse at joint 1 (plant demo, PNG)")
+    s.add_argument("--out", default="out")
+    s.add_argument("--params")
+    s.add_argument("--torque", type=float, default=0.1, help="pulse height [N m]")
+    s.add_argument("--width", type=float, default=0.2, help="pulse length [s]")
+    s.set_defaults(func=cmd_pulse)
 
     s = sub.add_parser("design", help="the fast H∞ (and LQR) design at θ2")
     s.add_argument("--theta2", type=float, default=0.0)

@@ -95,9 +95,88 @@ class ArmModel:
         )
         self._rw1 = rho * self.link1.w
         self._rw2 = rho * self.link2.w
+        # Moments of the mass distribution along a link (same quadrature as the point form).
+        L1, L2 = self.link1, self.link2
+        self._rho_l = float(np.sum(self._rw1))  # ∫ρ dx
+        self._m1x = float(self._rw1 @ L1.x)  # ∫ρ x dx
+        self._Ix2 = float(self._rw1 @ L1.x**2)  # ∫ρ x² dx
+        self._Phi1 = np.einsum("g,gj,gk->jk", self._rw1, L1.phi, L1.phi)  # ∫ρ φ1 φ1ᵀ
+        self._Phi2 = np.einsum("g,gj,gk->jk", self._rw2, L2.phi, L2.phi)
+        self._S1 = (self._rw1 * L1.x) @ L1.phi  # ∫ρ x φ1
+        self._S2 = (self._rw2 * L2.x) @ L2.phi
+        self._P2 = self._rw2 @ L2.phi  # ∫ρ φ2
+        self._E2S2 = np.zeros(nq)
+        self._E2S2[2 + m :] = self._S2
+        jb = self._jbeta
+        self._CtC_const = self._Ix2 * np.outer(jb, jb) + np.outer(jb, self._E2S2)
+        self._CtC_const += np.outer(self._E2S2, jb)
+        self._CtC_const[2 + m :, 2 + m :] += self._Phi2
 
     def _links(self):
         return (self.link1, self.link2)
+
+    # ------------------------------------------------------------------ moment form
+    def _mass_bias(self, theta, q, Qd=None):
+        """M and (when the rates Q̇ are given) h from precomputed moments of each link.
+
+        Velocities in each link's own frame are linear in Q̇ and in the mode shapes, so every
+        integral reduces to ∫ρ, ∫ρx, ∫ρx², ∫ρφ, ∫ρxφ and ∫ρφφᵀ (written by hand; it is the
+        point form of :meth:`_kinematics` integrated analytically, and the tests compare
+        the two). Link 2's frame is rotated by γ = θ2 + φ1'(l)·q1 from link 1's.
+        """
+        m, nq, l = self.m, self.nq, self.params.length
+        L1, L2 = self.link1, self.link2
+        jb = self._jbeta
+        q1, q2 = q[:m], q[m:]
+        v1l, v2l = L1.phi_l @ q1, L2.phi_l @ q2
+        gam = theta[1] + L1.dphi_l @ q1
+        c, s = np.cos(gam), np.sin(gam)
+        Rt = np.array([[c, s], [-s, c]])  # R(γ)ᵀ: link-1 frame to link-2 frame
+        Phi1q1 = self._Phi1 @ q1
+        Phi2q2 = self._Phi2 @ q2
+        P2q = self._P2 @ q2
+        # Link 1 tip velocity (link-1 frame) = A1l Q̇; link 2 in its frame = Rt A1l + C(x).
+        A1l = np.zeros((2, nq))
+        A1l[0, 0] = -v1l
+        A1l[1, 0] = l
+        A1l[1, 2 : 2 + m] = L1.phi_l
+        B = Rt @ A1l
+        Cbar = np.empty((2, nq))  # ∫ρ C(x) dx
+        Cbar[0] = -P2q * jb
+        Cbar[1] = self._m1x * jb
+        Cbar[1, 2 + m :] += self._P2
+        Cl = np.empty((2, nq))  # C(l), for the payload
+        Cl[0] = -v2l * jb
+        Cl[1] = l * jb
+        Cl[1, 2 + m :] += L2.phi_l
+        A2l = B + Cl
+
+        M = self._rho_l * (B.T @ B) + (q2 @ Phi2q2) * np.outer(jb, jb) + self._CtC_const
+        X = B.T @ Cbar
+        M += X + X.T
+        M[0, 0] += q1 @ Phi1q1 + self._Ix2
+        M[0, 2 : 2 + m] += self._S1
+        M[2 : 2 + m, 0] += self._S1
+        M[2 : 2 + m, 2 : 2 + m] += self._Phi1
+        M += self.params.m_p * (A2l.T @ A2l) + self._M_const
+        if Qd is None:
+            return M, None
+
+        th1d = Qd[0]
+        qd1, qd2 = Qd[2 : 2 + m], Qd[2 + m :]
+        bd = jb @ Qd  # β̇2
+        h = np.zeros(nq)
+        h[0] = 2.0 * th1d * (Phi1q1 @ qd1)
+        h[2 : 2 + m] = -(th1d**2) * Phi1q1
+        b1l = np.array([-(th1d**2) * l - 2.0 * th1d * (L1.phi_l @ qd1), -(th1d**2) * v1l])
+        bt = Rt @ b1l  # link-1 tip bias acceleration in link 2's frame
+        dbar = np.array([-(bd**2) * self._m1x - 2.0 * bd * (self._P2 @ qd2), -(bd**2) * P2q])
+        h += self._rho_l * (B.T @ bt) + B.T @ dbar + Cbar.T @ bt
+        h += (2.0 * bd * (Phi2q2 @ qd2)) * jb
+        h[2 + m :] -= bd**2 * Phi2q2
+        dl = np.array([-(bd**2) * l - 2.0 * bd * (L2.phi_l @ qd2), -(bd**2) * v2l])
+        h += self.params.m_p * (A2l.T @ (bt + dl))
+        return M, h
 
     # ------------------------------------------------------------------ kinematics
     def _kinematics(self, theta, q, theta_dot=None, q_dot=None):
@@ -150,6 +229,10 @@ class ArmModel:
 
     def mass_matrix(self, theta, q) -> np.ndarray:
         """Link-side inertia matrix M(θ, q), shape (nq, nq) [SI]."""
+        return self._mass_bias(np.asarray(theta, float), np.asarray(q, float))[0]
+
+    def mass_matrix_points(self, theta, q) -> np.ndarray:
+        """M(θ, q) summed over Gauss points (Σ ρ w Jᵀ J): the cross-check of the moment form."""
         J1, J2, J2l, *_ = self._kinematics(np.asarray(theta, float), np.asarray(q, float))
         return self._mass(J1, J2, J2l)
 
@@ -161,6 +244,11 @@ class ArmModel:
 
     def bias(self, theta, q, theta_dot, q_dot) -> np.ndarray:
         """Coriolis and centrifugal terms h(Q, Q̇), shape (nq,) [N m]."""
+        Qd = np.concatenate([np.asarray(theta_dot, float), np.asarray(q_dot, float)])
+        return self._mass_bias(np.asarray(theta, float), np.asarray(q, float), Qd)[1]
+
+    def bias_points(self, theta, q, theta_dot, q_dot) -> np.ndarray:
+        """h(Q, Q̇) from point bias accelerations: the cross-check of the moment form."""
         J1, J2, J2l, a1, a2, a2l = self._kinematics(
             np.asarray(theta, float), np.asarray(q, float),
             np.asarray(theta_dot, float), np.asarray(q_dot, float),
@@ -179,9 +267,7 @@ class ArmModel:
         s = self.slices
         theta, q, alpha = x[s["theta"]], x[s["q"]], x[s["alpha"]]
         theta_dot, q_dot, alpha_dot = x[s["theta_dot"]], x[s["q_dot"]], x[s["alpha_dot"]]
-        J1, J2, J2l, a1, a2, a2l = self._kinematics(theta, q, theta_dot, q_dot)
-        M = self._mass(J1, J2, J2l)
-        h = self._bias(J1, J2, J2l, a1, a2, a2l)
+        M, h = self._mass_bias(theta, q, x[self.nq + 2 : 2 * self.nq + 2])
         tau_s = self.K_s @ (alpha - theta)
         rhs = -h
         rhs[:2] += tau_s
