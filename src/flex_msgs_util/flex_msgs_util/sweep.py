@@ -227,6 +227,7 @@ def _plots(rows, cases, controllers, out_dir):
                             ha="center", va="bottom", fontsize=6.5, color=color)
                 ax.set_ylabel(f"{what} {i} [{dunit}]")
                 ax.grid(axis="x", visible=False)
+                ax.tick_params(axis="x", which="both", length=0)
                 ax.set_xlim(-0.6, len(cases) - 0.4)
             axes[-1].set_xticks(x, ticks)
             axes[0].legend([Patch(facecolor=_STYLES[k % len(_STYLES)]["color"], edgecolor="k",
