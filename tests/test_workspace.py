@@ -29,12 +29,14 @@ ENTRY_POINTS = {
 }
 PACKAGES = sorted(ENTRY_POINTS)
 # package -> the workspace packages it must depend on (package.xml)
+# The node modules use flex_msgs_util's message helpers; flex_msgs_util cannot declare the
+# packages back (a cycle colcon rejects), see its package.xml.
 WORKSPACE_DEPS = {
-    "flex_plant_sim": set(),
-    "flex_trajectory": set(),
-    "flex_slow_nn": {"flex_plant_sim"},
-    "flex_fast_hinf": {"flex_plant_sim"},
-    "flex_msgs_util": {"flex_plant_sim", "flex_trajectory", "flex_slow_nn", "flex_fast_hinf"},
+    "flex_plant_sim": {"flex_msgs_util"},
+    "flex_trajectory": {"flex_msgs_util"},
+    "flex_slow_nn": {"flex_plant_sim", "flex_msgs_util"},
+    "flex_fast_hinf": {"flex_plant_sim", "flex_msgs_util"},
+    "flex_msgs_util": set(),
 }
 DEP_TAGS = ("depend", "exec_depend", "build_depend", "build_export_depend")
 
@@ -174,3 +176,15 @@ def test_colcon_lists_the_five_ament_python_packages():
     order = [r[0] for r in rows]
     for pkg, deps in WORKSPACE_DEPS.items():
         assert all(order.index(d) < order.index(pkg) for d in deps), order
+
+
+def test_colcon_accepts_the_dependency_graph():
+    """The declared graph has a topological order (colcon rejects cycles)."""
+    colcon = ROOT / ".venv" / "bin" / "colcon"
+    if not colcon.exists():
+        pytest.skip("colcon not installed in .venv")
+    r = subprocess.run([str(colcon), "list", "--topological-order", "--names-only",
+                        "--base-paths", "src"], cwd=ROOT, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split()[0] == "flex_msgs_util"

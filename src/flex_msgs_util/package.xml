@@ -8,10 +8,9 @@
   <license>Apache-2.0</license>
 
   <!-- mcap, mcap-ros2-support and rosbags have no rosdep keys; they come from requirements.txt (pip). -->
-  <exec_depend>flex_plant_sim</exec_depend>
-  <exec_depend>flex_trajectory</exec_depend>
-  <exec_depend>flex_slow_nn</exec_depend>
-  <exec_depend>flex_fast_hinf</exec_depend>
+  <!-- The node packages depend on this one (message helpers, node plumbing), so it cannot
+       declare them back (colcon rejects cycles). Its experiment tools (flexarm, closed_loop,
+       report) import every package of the workspace, which is built and installed whole. -->
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>

@@ -9,6 +9,7 @@
 
   <exec_depend>flex_plant_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>flex_msgs_util</exec_depend>  <!-- node modules: message helpers -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>

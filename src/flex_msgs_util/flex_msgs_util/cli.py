@@ -40,7 +40,9 @@ def _jsonable(obj):
             return [[float(v.real), float(v.imag)] for v in obj.ravel()]
         return obj.tolist()
     if isinstance(obj, np.generic):
-        return obj.item()
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # JSON has no NaN/inf: null ("never", "not defined"; see the metric docs)
     return obj
 
 

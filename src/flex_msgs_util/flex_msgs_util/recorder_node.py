@@ -9,12 +9,12 @@ transient-local only if every publisher is, depth 100). The offered profiles go 
 bag's channel metadata (``offered_qos_profiles``), so playback can offer the same.
 
 Timestamps
-    ``log_time`` is the receive time on the node's clock, ``self.get_clock().now()``: ROS
-    time, i.e. sim time with ``use_sim_time`` (lockstep) and system time otherwise, as
-    rosbag2 records. Until the first ``/clock`` message arrives, sim time is 0 and so are
-    the log times. ``publish_time`` is the DDS source timestamp of the sample (the
-    publisher's wall clock), so a wall-clock time is kept for every message even under sim
-    time.
+    ``log_time`` is the receive time on the node's clock, ``self.get_clock().now()``. The
+    stack runs the recorder on system time in both modes (``use_sim_time`` false): in
+    lockstep the plant sends ``/clock`` only after the recorder has subscribed, and a
+    recorder on sim time would wait for ``/clock`` before discovering anything (deadlock).
+    The messages' own header stamps carry the sim time. ``publish_time`` is the DDS source
+    timestamp of the sample (the publisher's wall clock).
 
 The node publishes nothing on the control path; it publishes ``diagnostics``
 (``diagnostic_msgs/DiagnosticArray``) at 1 Hz with the per-topic message counts.
