@@ -32,20 +32,14 @@ import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 
-from flex_msgs_util.closed_loop import GAIN_SETS
 from flex_msgs_util.msgs import pack_joint_state
 from flex_msgs_util.stack import (
-    DEADLINE_PERIODS,
     JOINTS,
-    ConfigError,
     PairingNode,
-    arm_state_from_msg,
     control_qos,
     run_node,
-    sim_time,
     unpack_torque,
 )
 
@@ -66,34 +60,18 @@ class FastControllerNode(PairingNode):
         super().__init__(node_name, arm=True, keep_history=keep_history, **kwargs)
 
     def setup(self):
-        kind = self.param("controller", "hinf", "fast controller: 'hinf' (SNHC) or 'lqr' "
-                          "(SCLC)", read_only=True)
-        gains = self.param("gains", "tuned", "gain set: 'paper' or 'tuned'", read_only=True)
-        if kind not in FAST_CONTROLLERS:
-            raise ConfigError(f"parameter 'controller': expected one of {FAST_CONTROLLERS}, "
-                              f"got {kind!r}")
-        if gains not in GAIN_SETS:
-            raise ConfigError(f"parameter 'gains': expected one of {GAIN_SETS}, got {gains!r}")
-        self.kind, self.gains = kind, gains
+        kind, gains = self.controller_choice(FAST_CONTROLLERS, "fast")
         self.controller = make_fast_controller(kind, gains, self.arm_params)
         self.controller.reset()
         self.modes = self.arm_params.modes
         self._init_pairing()
-        deadline = None if self.lockstep else DEADLINE_PERIODS * self.control_period
-        events = SubscriptionEventCallbacks(deadline=self._on_deadline) if deadline else None
         self.out_pub = self.create_publisher(JointState, "fast_torque", control_qos())
-        self.add_input("joint_states", self.create_subscription(
-            JointState, "joint_states", lambda m: self.receive("state", m, self._state),
-            self.sub_qos(deadline=True), event_callbacks=events), from_plant=True)
+        self.subscribe_joint_states()
         self.add_input("slow_torque", self.create_subscription(
             JointState, "slow_torque", lambda m: self.receive("slow", m, self._slow),
             self.sub_qos()))
         self.get_logger().info(f"ready: {self.mode}, controller {kind}, gains {gains}, "
                                f"{self.modes} modes/link")
-
-    def _state(self, msg, stamp_ns):
-        return arm_state_from_msg(msg, self.modes,
-                                  sim_time(stamp_ns, self.period_ns, self.control_period))
 
     @staticmethod
     def _slow(msg, _stamp_ns):

@@ -67,10 +67,12 @@ from rcl_interfaces.msg import (
 )
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 
 from .msgs import MessageError, stamp_to_ns, unpack_by_name
 
@@ -532,6 +534,41 @@ class PairingNode(FlexNode):
 
     def _on_deadline(self, _info):
         self.deadline_missed += 1
+
+    def controller_choice(self, kinds, role: str):
+        """Declare and check the read-only ``controller`` and ``gains`` parameters.
+
+        Parameters
+        ----------
+        kinds : tuple of str
+            Allowed controllers, the first (SNHC's) is the default.
+        role : str
+            'slow' or 'fast', for the parameter description.
+        """
+        names = {"nn": "SNHC", "hinf": "SNHC", "computed_torque": "SCLC", "lqr": "SCLC"}
+        desc = " or ".join(f"'{k}' ({names.get(k, k)})" for k in kinds)
+        kind = self.param("controller", kinds[0], f"{role} controller: {desc}", read_only=True)
+        gains = self.param("gains", "tuned", "gain set: 'paper' or 'tuned'", read_only=True)
+        if kind not in kinds:
+            raise ConfigError(f"parameter 'controller': expected one of {kinds}, got {kind!r}")
+        from .closed_loop import GAIN_SETS
+
+        if gains not in GAIN_SETS:
+            raise ConfigError(f"parameter 'gains': expected one of {GAIN_SETS}, got {gains!r}")
+        self.kind, self.gains = kind, gains
+        return kind, gains
+
+    def subscribe_joint_states(self):
+        """Subscribe the ``state`` slot to ``joint_states`` (deadline counted in realtime)."""
+        deadline = None if self.lockstep else DEADLINE_PERIODS * self.control_period
+        events = SubscriptionEventCallbacks(deadline=self._on_deadline) if deadline else None
+        self.add_input("joint_states", self.create_subscription(
+            JointState, "joint_states", lambda m: self.receive("state", m, self._state),
+            self.sub_qos(deadline=True), event_callbacks=events), from_plant=True)
+
+    def _state(self, msg, stamp_ns):
+        return arm_state_from_msg(msg, self.arm_params.modes,
+                                  sim_time(stamp_ns, self.period_ns, self.control_period))
 
     def receive(self, slot, msg, parse):
         """Handle one input message: dedupe, parse (reject on error), pair, answer."""

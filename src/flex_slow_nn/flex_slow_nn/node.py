@@ -39,18 +39,13 @@ import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flex_msgs_util.closed_loop import GAIN_SETS
 from flex_msgs_util.msgs import pack_joint_state, stamp_to_ns
 from flex_msgs_util.stack import (
-    DEADLINE_PERIODS,
     JOINTS,
-    ConfigError,
     PairingNode,
-    arm_state_from_msg,
     control_qos,
     reference_from_msg,
     run_node,
@@ -73,15 +68,7 @@ class SlowControllerNode(PairingNode):
         super().__init__(node_name, arm=True, keep_history=keep_history, **kwargs)
 
     def setup(self):
-        kind = self.param("controller", "nn", "slow controller: 'nn' (SNHC) or "
-                          "'computed_torque' (SCLC)", read_only=True)
-        gains = self.param("gains", "tuned", "gain set: 'paper' or 'tuned'", read_only=True)
-        if kind not in SLOW_CONTROLLERS:
-            raise ConfigError(f"parameter 'controller': expected one of {SLOW_CONTROLLERS}, "
-                              f"got {kind!r}")
-        if gains not in GAIN_SETS:
-            raise ConfigError(f"parameter 'gains': expected one of {GAIN_SETS}, got {gains!r}")
-        self.kind, self.gains = kind, gains
+        kind, gains = self.controller_choice(SLOW_CONTROLLERS, "slow")
         self.controller = make_slow_controller(kind, gains, self.arm_params)
         self.controller.reset()
         self.modes = self.arm_params.modes
@@ -89,12 +76,8 @@ class SlowControllerNode(PairingNode):
         self._init_pairing()
         self.newest_reference = None
         self.no_reference = 0
-        deadline = None if self.lockstep else DEADLINE_PERIODS * self.control_period
-        events = SubscriptionEventCallbacks(deadline=self._on_deadline) if deadline else None
         self.out_pub = self.create_publisher(JointState, "slow_torque", control_qos())
-        self.add_input("joint_states", self.create_subscription(
-            JointState, "joint_states", lambda m: self.receive("state", m, self._state),
-            self.sub_qos(deadline=True), event_callbacks=events), from_plant=True)
+        self.subscribe_joint_states()
         self.add_input("reference", self.create_subscription(
             JointTrajectory, "reference", self._on_reference, self.sub_qos()))
         self.get_logger().info(f"ready: {self.mode}, controller {kind}, gains {gains}, "
@@ -102,9 +85,6 @@ class SlowControllerNode(PairingNode):
 
     def _t(self, stamp_ns):
         return sim_time(stamp_ns, self.period_ns, self.control_period)
-
-    def _state(self, msg, stamp_ns):
-        return arm_state_from_msg(msg, self.modes, self._t(stamp_ns))
 
     def _reference(self, msg, stamp_ns):
         return reference_from_msg(msg, self._t(stamp_ns))
