@@ -27,12 +27,10 @@ from __future__ import annotations
 
 import fnmatch
 import os
-import signal
 import sys
 import threading
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -40,10 +38,8 @@ from rcl_interfaces.msg import (
     ParameterType,
     SetParametersResult,
 )
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from .bag import BagError, BagWriter, adapt_qos, qos_profile_to_yaml
 from .msgs import MessageError, get_message_class
@@ -276,6 +272,10 @@ class RecorderNode(Node):
             f"{len(self._subs)} topics")
         return self.output
 
+    #: run_node() stops on ``done``; the recorder runs until a signal or ROS shutdown.
+    done = False
+    exit_code = 0
+
     def destroy_node(self):
         """Finalise the bag, then destroy the node."""
         self.close()
@@ -283,39 +283,13 @@ class RecorderNode(Node):
 
 
 def main(args=None):
-    """Run the recorder until SIGINT/SIGTERM or ROS shutdown; finalise the bag; return 0."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = threading.Event()
+    """Run the recorder until SIGINT/SIGTERM or ROS shutdown; finalise the bag; return 0.
 
-    def on_signal(signum, _frame):
-        stop.set()
+    A bad parameter (e.g. an unusable ``output``) logs one line and returns 2.
+    """
+    from .stack import run_node
 
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    node = None
-    executor = None
-    try:
-        try:
-            node = RecorderNode()
-        except (BagError, MessageError) as exc:
-            print(f"recorder: {exc}", file=sys.stderr)
-            return 2
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        # The Python handler runs between spins, so a signal stops us within ~0.1 s.
-        while not stop.is_set() and rclpy.ok():
-            executor.spin_once(timeout_sec=0.1)
-        return 0
-    finally:
-        if node is not None:
-            node.close()
-            if executor is not None:
-                executor.remove_node(node)
-            node.destroy_node()
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        rclpy.try_shutdown()
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    return run_node(RecorderNode, "recorder", args)
 
 
 if __name__ == "__main__":
