@@ -64,3 +64,14 @@ def test_modes_json_is_the_only_stdout():
     r = flexarm("modes", "--json", "--modes", "1")
     w = json.loads(r.stdout)["frequencies_rad_s"]
     assert len(w) == 6 and w[0] == w[1] == 0.0
+
+
+def test_design_json_reports_a_verified_design():
+    r = flexarm("design", "--json", "--theta2", "0.5")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    h = d["hinf"]
+    assert h["closed_loop_hinf_norm_independent"] <= h["gamma"] * (1 + 1e-6)
+    assert h["gamma_opt"] <= h["gamma"]
+    assert len(h["K_inf"]) == 2 and all(p[0] < 0 for p in h["closed_loop_poles"])
+    assert 0 < d["epsilon"] < 1
