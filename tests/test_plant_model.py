@@ -298,3 +298,34 @@ def test_moment_form_equals_point_form(modes, J_h):
                            rtol=1e-12, atol=1e-13)
         assert np.allclose(model.bias(theta, q, Qd[:2], Qd[2:]),
                            model.bias_points(theta, q, Qd[:2], Qd[2:]), rtol=1e-11, atol=1e-12)
+
+
+def test_simulator_refuses_an_unstable_substep():
+    """ω_max·h beyond the RK4 limit is refused up front, with the substeps it needs."""
+    sim = Simulator(ArmModel(ArmParams()), substeps=4)
+    sim.reset()
+    assert 2000 < sim.omega_max < 3000  # the 2-mode model's stiffest mode, 2542 rad/s
+    with pytest.raises(ValueError, match="use at least 7 substeps"):  # ceil(2542·5e-3/2)
+        sim.step([0.0, 0.0], 5e-3)
+    assert sim.t == 0.0
+    # And the limit is real: integrating past it with a bare RK4 loop diverges.
+    model = sim.model
+    x = np.zeros(model.nx)
+    x[model.slices["alpha"]] = [1e-3, 1e-3]
+    h = 1.4 * 2.83 / sim.omega_max
+    diverged = False
+    with np.errstate(all="ignore"):
+        for _ in range(200):
+            try:
+                k1 = model.accel(x, np.zeros(2))
+                k2 = model.accel(x + 0.5 * h * k1, np.zeros(2))
+                k3 = model.accel(x + 0.5 * h * k2, np.zeros(2))
+                k4 = model.accel(x + h * k3, np.zeros(2))
+            except np.linalg.LinAlgError:
+                diverged = True
+                break
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            if not np.all(np.abs(x) < 1.0):
+                diverged = True
+                break
+    assert diverged

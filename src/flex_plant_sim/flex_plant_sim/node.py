@@ -158,6 +158,12 @@ class PlantNode(FlexNode):
 
         self.model = ArmModel(self.arm_params)
         self.sim = Simulator(self.model, substeps=substeps, torque_limit=limit or None)
+        needed = self.sim.min_substeps(self.control_period)
+        if substeps < needed:  # a long period would make RK4 unstable: refine, and say so
+            self.get_logger().warning(
+                f"substeps {substeps} too few for a {self.control_period:g} s period "
+                f"(stiffest mode {self.sim.omega_max:.0f} rad/s): using {needed}")
+            substeps = self.sim.substeps = needed
         self.sim.reset()
         m = self.model.m
         sl = state_slices(m)

@@ -6,10 +6,15 @@ import math
 
 import numpy as np
 
+from .linear import natural_frequencies
 from .model import ArmModel
 from .types import ArmState
 
-__all__ = ["Simulator", "rk4_step"]
+__all__ = ["RK4_STEP_LIMIT", "Simulator", "rk4_step"]
+
+#: Largest ω_max·h accepted for an RK4 substep h (RK4's stability limit on the imaginary
+#: axis is 2.83; the margin covers the stiffening of the modes away from rest).
+RK4_STEP_LIMIT = 2.0
 
 
 def rk4_step(f, x, h):
@@ -45,11 +50,17 @@ class Simulator:
                 f"torque_limit: expected a finite value > 0 [N m], got {torque_limit!r}"
             )
         self.model = model
+        # Stiffest mode of the arm linearised at rest (θ2 = 0 and π/2) [rad/s].
+        self.omega_max = float(max(natural_frequencies(model, t).max() for t in (0.0, np.pi / 2)))
         self.substeps = int(substeps)
         self.torque_limit = torque_limit
         self.x = np.zeros(model.nx)
         self.t = 0.0
         self.u_applied = np.zeros(2)
+
+    def min_substeps(self, dt: float) -> int:
+        """Fewest RK4 substeps per ``dt`` [s] that keep ω_max·h within :data:`RK4_STEP_LIMIT`."""
+        return max(1, math.ceil(self.omega_max * dt / RK4_STEP_LIMIT))
 
     def reset(self, x0=None, t0: float = 0.0) -> np.ndarray:
         """Reset to ``x0`` (default: rest at zero) and time ``t0`` [s]."""
@@ -79,6 +90,12 @@ class Simulator:
             raise ValueError(f"u: expected 2 finite torques [N m], got {u.tolist()!r}")
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt: expected a finite step > 0 [s], got {dt!r}")
+        if self.substeps < self.min_substeps(dt):
+            raise ValueError(
+                f"dt: {dt:g} s with {self.substeps} RK4 substeps gives ω_max·h = "
+                f"{self.omega_max * dt / self.substeps:.2f} > {RK4_STEP_LIMIT} (stiffest mode "
+                f"{self.omega_max:.0f} rad/s); use at least {self.min_substeps(dt)} substeps"
+            )
         if self.torque_limit is not None:
             u = np.clip(u, -self.torque_limit, self.torque_limit)
         self.u_applied = u
