@@ -75,3 +75,10 @@ def test_design_json_reports_a_verified_design():
     assert h["gamma_opt"] <= h["gamma"]
     assert len(h["K_inf"]) == 2 and all(p[0] < 0 for p in h["closed_loop_poles"])
     assert 0 < d["epsilon"] < 1
+
+
+def test_run_with_a_bad_params_file_fails_cleanly(tmp_path):
+    f = tmp_path / "bad.yaml"
+    f.write_text("k_s: -1\n")
+    r = flexarm("run", "--params", str(f), "--out", str(tmp_path / "out"), "--duration", "0.1")
+    assert r.returncode == 2 and "k_s" in r.stderr and "Traceback" not in r.stderr
