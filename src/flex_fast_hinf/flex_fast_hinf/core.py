@@ -97,6 +97,7 @@ class FastHinfController(_FastBase):
         """Zero the weight-filter states and the last output."""
         self.x_w = np.zeros(self.n_w)
         self.u_f = np.zeros(2)
+        self.gamma = float("nan")  # γ of the design in use (nearest grid point), after step()
 
     def _discretise(self, dt):
         if self._dt != dt:
@@ -106,11 +107,6 @@ class FastHinfController(_FastBase):
             E = expm(big * dt)
             self._Phi, self._Gam, self._dt = E[:n, :n], E[:n, n:], dt
         return self._Phi, self._Gam
-
-    @property
-    def gamma(self) -> float:
-        """γ of the design in use (nearest grid point)."""
-        return self._gamma_in_use if hasattr(self, "_gamma_in_use") else float("nan")
 
     def step(self, state, u_bar, dt: float) -> np.ndarray:
         """Fast torque u_f [N m] for the plant ``state`` and slow torque ``u_bar``.
@@ -124,7 +120,7 @@ class FastHinfController(_FastBase):
         Phi, Gam = self._discretise(float(dt))
         self.x_w = Phi @ self.x_w + Gam @ np.concatenate([u_f, x_f[:4]])
         self.x_fast, self.u_f = x_f, u_f
-        self._gamma_in_use = self.schedule.gamma(state.theta[1])
+        self.gamma = self.schedule.gamma(state.theta[1])
         return u_f.copy()
 
 
@@ -139,11 +135,12 @@ class FastLQRController(_FastBase):
         schedule = GainSchedule.build(lambda t: design_lqr(sp, t, self.weights), n_grid)
         super().__init__(params, schedule, sp)
 
+    #: LQR has no γ (reported as NaN in diagnostics).
+    gamma = float("nan")
+
     def reset(self) -> None:
         """Nothing to reset but the last output."""
         self.u_f = np.zeros(2)
-
-    gamma = float("nan")
 
     def step(self, state, u_bar, dt: float) -> np.ndarray:
         """Fast torque u_f [N m]; see :class:`FastHinfController`."""

@@ -69,7 +69,8 @@ class HinfWeights:
         (deflections weighted 10 up to 100 rad/s), and a static weight 1 s on the rates ż:
         without it the optimum is set by the static deflection floor (two torques cannot
         cancel a constant disturbance in four coordinates) and leaves the modes with
-        ζ ≈ 1e-4, which the sampled loop on the 2-mode plant does not survive.
+        ζ ≈ 1e-4, which the sampled loop on the 2-mode plant does not survive. Result:
+        γ = 60-176 over θ̄2 (176 at 0), min ζ 0.091, sampled-loop spectral radius 0.9995.
         """
         return cls(wt_gain=1.0, wt_corner=100.0, ws_gain=1000.0, ws_pole=100.0,
                    bw_fraction=0.01, rate_weight=1.0, name="tuned")
