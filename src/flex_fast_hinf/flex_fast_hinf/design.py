@@ -63,7 +63,8 @@ class HinfWeights:
         """Our tuned weights (evidence: README "Parameter sets" and the closing note).
 
         The paper's W_t weights control 25x at and above 10 rad/s, where every flexible mode
-        of this arm lies (13.6 to 918 rad/s): γ_opt = 2.9e3 and the fast modes stay undamped
+        of this arm lies (13.6 to 918 rad/s): γ_opt = 1.5e3-3.1e3 (no admissible γ for
+        θ̄2 < 0.4 rad) and the fast modes stay undamped
         (ζ ≈ 3e-8). Here: W_t = s²/(s + 100)² (control cheap below 100 rad/s, weighted 1
         beyond, so the loop keeps out of the 1 kHz sampler's reach), W_s = 1000/(s + 100)
         (deflections weighted 10 up to 100 rad/s), and a static weight 1 s on the rates ż:
