@@ -157,8 +157,8 @@ def _as_matrix(name, value, shape, labels):
     return arr
 
 
-def _check_plant(A, B1, B2, C1, D12):
-    """Check the generalised plant ``(A, B1, B2, C1, D12)``; return float arrays and sizes."""
+def _check_shapes(A, B1, B2, C1, D12):
+    """Check the shapes of ``(A, B1, B2, C1, D12)``; return them as float arrays."""
     A = _as_matrix("A", A, (None, None), "(n, n)")
     n = A.shape[0]
     if A.shape[1] != n:
@@ -167,6 +167,13 @@ def _check_plant(A, B1, B2, C1, D12):
     B2 = _as_matrix("B2", B2, (n, None), "(n, n_u)")
     C1 = _as_matrix("C1", C1, (None, n), "(n_z, n)")
     D12 = _as_matrix("D12", D12, (C1.shape[0], B2.shape[1]), "(n_z, n_u)")
+    return A, B1, B2, C1, D12
+
+
+def _check_plant(A, B1, B2, C1, D12):
+    """Check a generalised plant for synthesis: shapes, non-empty, D12 full column rank."""
+    A, B1, B2, C1, D12 = _check_shapes(A, B1, B2, C1, D12)
+    n = A.shape[0]
     if n == 0 or B2.shape[1] == 0:
         raise ValueError("A must be non-empty (n >= 1) and B2 must have n_u >= 1 columns")
     sv = np.linalg.svd(D12, compute_uv=False)
@@ -606,15 +613,8 @@ def closed_loop_hinf_norm(A, B1, B2, C1, D12, K, tol=1e-10):
     """
     import control  # local import: python-control is only needed for verification
 
-    A = _as_matrix("A", A, (None, None), "(n, n)")
-    n = A.shape[0]
-    if A.shape[1] != n:
-        raise ValueError(f"A must be a square 2-D array of shape (n, n); got shape {A.shape}")
-    B1 = _as_matrix("B1", B1, (n, None), "(n, n_w)")
-    B2 = _as_matrix("B2", B2, (n, None), "(n, n_u)")
-    C1 = _as_matrix("C1", C1, (None, n), "(n_z, n)")
-    D12 = _as_matrix("D12", D12, (C1.shape[0], B2.shape[1]), "(n_z, n_u)")
-    K = _as_matrix("K", K, (B2.shape[1], n), "(n_u, n)")
+    A, B1, B2, C1, D12 = _check_shapes(A, B1, B2, C1, D12)
+    K = _as_matrix("K", K, (B2.shape[1], A.shape[0]), "(n_u, n)")
     A_cl = A + B2 @ K
     if np.max(np.linalg.eigvals(A_cl).real) >= 0.0:
         return float("inf")
