@@ -12,7 +12,7 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
+from .report import to_jsonable
 
 __all__ = ["main"]
 
@@ -28,22 +28,6 @@ def _params(path, modes=None):
 
     p = load_params(path)
     return dataclasses.replace(p, modes=modes) if modes else p
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        if np.iscomplexobj(obj):
-            return [[float(v.real), float(v.imag)] for v in obj.ravel()]
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None  # JSON has no NaN/inf: null ("never", "not defined"; see the metric docs)
-    return obj
 
 
 def cmd_modes(a) -> int:
@@ -97,7 +81,7 @@ def cmd_design(a) -> int:
     lq = design_lqr(sp, a.theta2, LQRWeights())
     out["lqr"] = {"K": lq.K, "closed_loop_poles": lq.poles}
     if a.json:
-        print(json.dumps(_jsonable(out), indent=2))
+        print(json.dumps(to_jsonable(out), indent=2))
     else:
         h = out["hinf"]
         print(h.get("error") or f"gamma_opt {h['gamma_opt']:.4g}, gamma {h['gamma']:.4g}, "
@@ -113,7 +97,7 @@ def cmd_compare(a) -> int:
         return 2
     summary = report.compare(Path(a.out), gains=a.gains, duration=a.duration,
                              also_paper=not a.no_paper)
-    print(json.dumps(_jsonable(summary), indent=2))
+    print(json.dumps(to_jsonable(summary), indent=2))
     return 0
 
 
@@ -121,7 +105,7 @@ def cmd_sweep(a) -> int:
     from . import sweep
 
     summary = sweep.run_sweep(Path(a.out), duration=a.duration)
-    print(json.dumps(_jsonable(summary), indent=2))
+    print(json.dumps(to_jsonable(summary), indent=2))
     return 0
 
 
@@ -149,8 +133,8 @@ def cmd_run(a) -> int:
     samples = stack.bag_to_samples(bag)
     m = report.metrics(samples)
     report.plot_figures({a.controller.upper(): samples}, out / "figures")
-    (out / "summary.json").write_text(json.dumps(_jsonable(m), indent=2))
-    print(json.dumps(_jsonable({"bag": str(bag), "metrics": m}), indent=2))
+    (out / "summary.json").write_text(json.dumps(to_jsonable(m), indent=2))
+    print(json.dumps(to_jsonable({"bag": str(bag), "metrics": m}), indent=2))
     return 0
 
 
@@ -166,11 +150,11 @@ def cmd_bag(a) -> int:
 
     if a.action == "info":
         info = bag.bag_info(a.path)
-        print(json.dumps(_jsonable(info), indent=2) if a.json else bag.format_bag_info(info))
+        print(json.dumps(to_jsonable(info), indent=2) if a.json else bag.format_bag_info(info))
     elif a.action == "play":
         counts = bag.play(a.path, topics=a.topics or None, rate=a.rate, loop=a.loop,
                           clock=a.clock)
-        print(json.dumps(_jsonable(counts)), file=sys.stderr)
+        print(json.dumps(to_jsonable(counts)), file=sys.stderr)
     else:
         from . import report
 
@@ -188,7 +172,7 @@ def cmd_bench(a) -> int:
     from . import bench
 
     res = bench.run_benchmarks()
-    print(json.dumps(_jsonable(res), indent=2) if a.json else bench.format_results(res))
+    print(json.dumps(to_jsonable(res), indent=2) if a.json else bench.format_results(res))
     return 0
 
 

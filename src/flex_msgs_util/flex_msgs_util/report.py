@@ -739,13 +739,18 @@ def plot_fig4(out_dir, params: ArmParams | None = None, theta2s=(0.0, math.pi / 
 # ------------------------------------------------------------------------------------------
 # report files
 # ------------------------------------------------------------------------------------------
-def _jsonable(obj):
+def to_jsonable(obj):
+    """Convert numpy arrays and scalars, paths and nested containers to JSON-ready values.
+
+    Non-finite floats become None (JSON has no NaN: "never" / "not defined", see the
+    metric docs); complex numbers become [real, imag] pairs.
+    """
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): to_jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
+        return [to_jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return to_jsonable(obj.tolist())
     if isinstance(obj, np.bool_ | bool):
         return bool(obj)
     if isinstance(obj, np.integer):
@@ -753,13 +758,15 @@ def _jsonable(obj):
     if isinstance(obj, np.floating | float):
         x = float(obj)
         return x if math.isfinite(x) else None
+    if isinstance(obj, complex | np.complexfloating):
+        return [to_jsonable(obj.real), to_jsonable(obj.imag)]
     if isinstance(obj, Path):
         return str(obj)
     return obj
 
 
 def _dump_json(path, obj):
-    Path(path).write_text(json.dumps(_jsonable(obj), indent=2, ensure_ascii=False) + "\n")
+    Path(path).write_text(json.dumps(to_jsonable(obj), indent=2, ensure_ascii=False) + "\n")
 
 
 def _cell(v):
@@ -834,7 +841,7 @@ def write_report(out_dir, runs: dict, claims: list, metrics_by_name: dict,
         lines.append(f"| `{k}` | " + " | ".join(_cell(metrics_by_name[n].get(k, ""))
                                                 for n in names) + " |")
     if extra:
-        lines += ["", "## Evidence", ""] + _md_items(_jsonable(extra))
+        lines += ["", "## Evidence", ""] + _md_items(to_jsonable(extra))
     (out_dir / "metrics.md").write_text("\n".join(lines) + "\n")
     cl = ["# The paper's claims", ""]
     if not claims:
@@ -1046,7 +1053,7 @@ def compare(out_dir, gains: str = "tuned", duration: float = 6.0, also_paper: bo
     (out_dir / "summary.md").write_text(_summary_md(summary))
     if progress:
         _log(f"compare: wrote {out_dir} in {summary['wall_s']:.1f} s")
-    return _jsonable(summary)
+    return to_jsonable(summary)
 
 
 def _summary_md(summary) -> str:

@@ -37,7 +37,7 @@ import numpy as np
 
 from flex_plant_sim.params import ArmParams
 
-from .report import _RC, _STYLES, _dump_json, _jsonable, run_jobs
+from .report import _RC, _STYLES, _dump_json, run_jobs, to_jsonable
 
 __all__ = ["CASES", "SWEEP_METRICS", "case_params", "run_sweep"]
 
@@ -142,7 +142,7 @@ def run_sweep(out_dir, duration: float = 6.0, jobs: int = 2, cases=None,
     _dump_json(out_dir / "sweep.json", summary)
     if progress:
         _log(f"sweep: wrote {out_dir} in {summary['wall_s']:.1f} s")
-    return _jsonable(summary)
+    return to_jsonable(summary)
 
 
 def _fmt(v, scale):
