@@ -942,13 +942,10 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
     BagError
         A bad rate/clock value or an unknown topic.
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from rosgraph_msgs.msg import Clock
 
-    from .msgs import ns_to_stamp
+    from .msgs import ns_to_stamp, tool_node
 
     if isinstance(rate, bool) or not isinstance(rate, int | float) or not (
             math.isfinite(rate) and rate > 0):
@@ -970,16 +967,9 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
     if use_clock:
         selected = [t for t in selected if t != clock_topic]
 
-    own_context = context is None
-    if own_context:
-        context = Context()
-        rclpy.init(context=context)
     counts = {t: 0 for t in selected}
-    node = None
-    executor = None
-    try:
-        node = rclpy.create_node(node_name or f"_flexarm_player_{os.getpid()}",
-                                 context=context)
+    with tool_node(node_name or f"_flexarm_player_{os.getpid()}", context) as (
+            context, node, executor):
         overrides = dict(qos_by_topic or {})
         publishers = {}
         for t in selected:
@@ -1014,9 +1004,6 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
 
             node.create_service(Trigger, "~/pause", _set(True))
             node.create_service(Trigger, "~/resume", _set(False))
-
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
 
         def stopped():
             return (stop_event is not None and stop_event.is_set()) or not context.ok()
@@ -1074,10 +1061,3 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
                     executor.spin_once(timeout_sec=0.0)
             if not loop or bag0 is None:
                 return counts
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        if own_context:
-            rclpy.try_shutdown(context=context)

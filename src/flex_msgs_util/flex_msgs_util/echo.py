@@ -9,7 +9,7 @@ import sys
 import time
 
 from .bag import adapt_qos
-from .msgs import MessageError, get_message_class, message_to_yaml
+from .msgs import MessageError, get_message_class, message_to_yaml, tool_node
 
 __all__ = ["echo", "wait_for_topic"]
 
@@ -95,9 +95,6 @@ def echo(topic, count=None, timeout=None, context=None, out=sys.stdout, type_nam
     ValueError
         A bad ``count`` or ``timeout``.
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
 
     if count is not None and (isinstance(count, bool) or not isinstance(count, int)
                               or count < 1):
@@ -108,17 +105,9 @@ def echo(topic, count=None, timeout=None, context=None, out=sys.stdout, type_nam
     if type_name is not None:
         get_message_class(type_name)
     start = time.monotonic()
-    own_context = context is None
-    if own_context:
-        context = Context()
-        rclpy.init(context=context)
-    node = executor = None
     printed = 0
-    try:
-        node = rclpy.create_node(f"_flexarm_echo_{os.getpid()}_{next(_counter)}",
-                                 context=context)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
+    with tool_node(f"_flexarm_echo_{os.getpid()}_{next(_counter)}", context) as (
+            context, node, executor):
         name = node.resolve_topic_name(topic)
         found, offers = wait_for_topic(node, executor, name, timeout, type_name)
         if found is None:
@@ -148,10 +137,3 @@ def echo(topic, count=None, timeout=None, context=None, out=sys.stdout, type_nam
                     break
             executor.spin_once(timeout_sec=min(wait, 0.1))
         return printed
-    finally:
-        if executor is not None:
-            executor.shutdown(timeout_sec=1.0)
-        if node is not None:
-            node.destroy_node()
-        if own_context:
-            rclpy.try_shutdown(context=context)

@@ -20,6 +20,7 @@ use it.
 from __future__ import annotations
 
 import array
+import contextlib
 import functools
 import importlib
 import json
@@ -446,3 +447,33 @@ def type_description_hash(type_name):
         if entry.get("type_name") == f"{pkg}/{sub}/{name}":
             return str(entry.get("hash_string", ""))
     return ""
+
+
+@contextlib.contextmanager
+def tool_node(name, context=None):
+    """Yield ``(context, node, executor)`` for a command-line tool (echo, bag play).
+
+    With ``context=None`` a private context is initialised and shut down afterwards; the
+    node is spun by its own SingleThreadedExecutor. Everything is torn down on exit.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+
+    own_context = context is None
+    if own_context:
+        context = Context()
+        rclpy.init(context=context)
+    node = executor = None
+    try:
+        node = rclpy.create_node(name, context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        yield context, node, executor
+    finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        if own_context:
+            rclpy.try_shutdown(context=context)
