@@ -172,3 +172,45 @@ def test_the_docs_show_the_same_graph():
     for package, deps in ALLOWED.items():
         line = f"| {package} | " + (", ".join(sorted(deps)) or "(none)") + " |"
         assert line in text, textwrap.shorten(line, 200)
+
+
+def _module_level_imports(package: str) -> dict[str, set[str]]:
+    """Per module of ``package``: the modules of the same package it imports at module
+    level (imports inside functions are deferred on purpose and cannot form a cycle at
+    import time)."""
+    out = {}
+    for name, source, is_pkg in modules(package):
+        tree = ast.parse(source)
+        top = ast.Module(body=[n for n in tree.body if isinstance(n, ast.Import | ast.ImportFrom)],
+                         type_ignores=[])
+        names = imports_of(ast.unparse(top), package, name, is_pkg)
+        out[name] = {n[len(package) + 1:] for n in names if n.startswith(package + ".")}
+    return out
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_no_module_level_import_cycle(package):
+    graph = _module_level_imports(package)
+    for name in graph:  # resolve "from .x import y" (module x) and "from . import x"
+        graph[name] = {d if d in graph else d.rsplit(".", 1)[0] for d in graph[name]}
+    state = {}
+
+    def visit(node, path):
+        state[node] = "open"
+        for dep in sorted(graph.get(node, ())):
+            if state.get(dep) == "open":
+                raise AssertionError("import cycle: " + " -> ".join([*path, node, dep]))
+            if dep not in state:
+                visit(dep, [*path, node])
+        state[node] = "done"
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name, [])
+
+
+def test_the_cli_command_modules_do_not_import_the_entry_point():
+    graph = _module_level_imports("flex_bringup")
+    users = sorted(m for m, deps in graph.items() if m.startswith("cli_") and "cli" in deps)
+    assert users == []
+    assert "cli_common" in graph and graph["cli_common"] == set()

@@ -218,3 +218,22 @@ def test_a_summary_says_when_the_bag_lost_states():
          "outcome": "finished", "t_event_s": 12.0, "samples": 3440, "cause": "",
          "metrics": {"e1_rms_rad": 1.1e-2}, "stack": {"steps": 12000.0}, "run_dir": "/x"}
     assert "the bag holds 3440 of 12001 states: 8561 were not recorded" in format_summary(s)
+
+
+def test_compare_offline_is_the_old_spelling(monkeypatch, capsys, tmp_path):
+    """``compare --offline`` (the old spelling) runs compare with a deprecation note."""
+    from flex_bringup import cli, report
+
+    calls = []
+
+    def fake_compare(out, **kw):
+        calls.append((out, kw))
+        return {"sets": {}}
+
+    monkeypatch.setattr(report, "compare", fake_compare)
+    assert cli.main(["compare", "--offline", "--out", str(tmp_path / "c")]) == 0
+    assert len(calls) == 1
+    err = capsys.readouterr().err
+    assert "--offline is deprecated and ignored" in err
+    assert cli.main(["compare", "--out", str(tmp_path / "d")]) == 0
+    assert "deprecated" not in capsys.readouterr().err

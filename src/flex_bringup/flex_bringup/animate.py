@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError
+from .cli_common import UserError
 
 __all__ = ["AXES_RECT", "DEFAULT_EXAGGERATION", "FIGURE_SIZE_IN", "AnimateError", "animate",
            "frame_rows", "render_frame_png"]

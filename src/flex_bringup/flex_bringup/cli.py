@@ -14,69 +14,9 @@ import argparse
 import os
 import sys
 
+from .cli_common import EXIT, HelpFormatter, Parser, UserError, err
+
 __all__ = ["EXIT", "UserError", "build_parser", "main"]
-
-#: Exit codes of flexarm (and of the run script and the plant).
-EXIT = {"ok": 0, "failed": 1, "usage": 2, "diverged": 3, "stalled": 4, "timeout": 124,
-        "interrupted": 130}
-
-
-class UserError(Exception):
-    """Bad input from the user: printed as one line, exit code 2 (or ``code``)."""
-
-    def __init__(self, text: str, code: int = 2):
-        super().__init__(text)
-        self.code = code
-
-
-class HelpFormatter(argparse.HelpFormatter):
-    """Shows each option's default (unless None, a flag, or the help already says it)."""
-
-    def __init__(self, prog):
-        super().__init__(prog, max_help_position=32, width=99)
-
-    def _get_help_string(self, action):
-        text = action.help or ""
-        if ("default" in text or action.default in (None, False, argparse.SUPPRESS)
-                or action.option_strings == [] or isinstance(action.default, bool)):
-            return text
-        return f"{text} (default: {action.default})"
-
-
-class Parser(argparse.ArgumentParser):
-    """An ArgumentParser whose usage errors are one line (and exit code 2)."""
-
-    def error(self, message):
-        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-
-
-def err(msg: str) -> None:
-    """Print one error line on stderr."""
-    print(f"flexarm: error: {' '.join(str(msg).split())}", file=sys.stderr)
-
-
-def note(args, msg: str) -> None:
-    """Progress or information on stderr, unless ``--quiet``."""
-    if not getattr(args, "quiet", False):
-        print(msg, file=sys.stderr, flush=True)
-
-
-def add_common(p: argparse.ArgumentParser, json_flag: bool = True) -> None:
-    """Options every command takes: --domain-id, --quiet (and --json)."""
-    p.add_argument("--domain-id", type=int, metavar="N", default=None,
-                   help="ROS domain to use (default: $ROS_DOMAIN_ID, else 0; `run` picks a "
-                        "free one)")
-    p.add_argument("--quiet", "-q", action="store_true", help="no progress on stderr")
-    if json_flag:
-        p.add_argument("--json", action="store_true",
-                       help="machine-readable JSON on stdout instead of the summary")
-
-
-def subparser(sub, name: str, help_text: str, **kw) -> argparse.ArgumentParser:
-    """A subcommand parser with the common options and defaults shown in --help."""
-    p = sub.add_parser(name, help=help_text, description=help_text,
-                       formatter_class=HelpFormatter, **kw)
-    return p
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -140,8 +80,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    # Run the package's module, not this __main__ copy: the command modules import their
-    # helpers (UserError, ...) from flex_bringup.cli.
+    # Run the package's module, not this __main__ copy (one module object per name).
     from flex_bringup.cli import main as _main
 
     sys.exit(_main())

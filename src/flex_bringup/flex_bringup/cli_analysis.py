@@ -6,11 +6,12 @@ import argparse
 import dataclasses
 import json
 import math
+import sys
 from pathlib import Path
 
 from flex_msgs_util.names import GAIN_SETS
 
-from .cli import add_common, note, subparser
+from .cli_common import add_common, note, subparser
 
 __all__ = ["add_commands"]
 
@@ -137,6 +138,10 @@ def cmd_design(a) -> int:
 def cmd_compare(a) -> int:
     from . import report
 
+    if a.offline:
+        print("flexarm compare: --offline is deprecated and ignored (compare always runs "
+              "offline)", file=sys.stderr)
+
     summary = report.compare(Path(a.out), gains=a.gains, duration=a.duration,
                              also_paper=not a.no_paper, progress=not a.quiet)
     if a.json:
@@ -217,6 +222,8 @@ def add_commands(sub) -> None:
     p.add_argument("--gains", choices=GAIN_SETS, default="tuned", help="main parameter set")
     p.add_argument("--duration", type=_finite, default=6.0, metavar="S", help="sim time [s]")
     p.add_argument("--no-paper", action="store_true", help="skip the paper's parameter set")
+    # The old spelling: compare has only ever run offline. Accepted, with a note.
+    p.add_argument("--offline", action="store_true", help=argparse.SUPPRESS)
     add_common(p)
     p.set_defaults(func=cmd_compare)
 

@@ -9,7 +9,7 @@ import sys
 import time
 from pathlib import Path
 
-from .cli import UserError, add_common, note, subparser
+from .cli_common import UserError, add_common, note, subparser
 
 __all__ = ["add_commands"]
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from flex_msgs_util.names import DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 
-from .cli import EXIT, UserError, add_common, note, subparser
+from .cli_common import EXIT, UserError, add_common, note, subparser
 
 __all__ = ["add_commands", "duration_arg", "prepare_run_dir", "run_summary"]
 

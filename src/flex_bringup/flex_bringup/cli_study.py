@@ -8,7 +8,7 @@ import json
 import os
 from pathlib import Path
 
-from .cli import add_common, note, subparser
+from .cli_common import add_common, note, subparser
 
 __all__ = ["add_commands", "cmd_study", "summary_lines"]
 
