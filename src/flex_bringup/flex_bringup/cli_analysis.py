@@ -11,7 +11,7 @@ from pathlib import Path
 
 from flex_msgs_util.names import GAIN_SETS
 
-from .cli_common import add_common, note, subparser
+from .cli_common import add_common, add_runner_options, make_runner, note, subparser
 
 __all__ = ["add_commands"]
 
@@ -142,8 +142,10 @@ def cmd_compare(a) -> int:
         print("flexarm compare: --offline is deprecated and ignored (compare always runs "
               "offline)", file=sys.stderr)
 
-    summary = report.compare(Path(a.out), gains=a.gains, duration=a.duration,
-                             also_paper=not a.no_paper, progress=not a.quiet)
+    with make_runner(a, Path(a.out)) as runner:
+        summary = report.compare(Path(a.out), gains=a.gains, duration=a.duration,
+                                 also_paper=not a.no_paper, progress=not a.quiet,
+                                 runner=runner)
     if a.json:
         print(_json(summary))
     else:
@@ -161,7 +163,9 @@ def cmd_compare(a) -> int:
 def cmd_sweep(a) -> int:
     from . import sweep
 
-    summary = sweep.run_sweep(Path(a.out), duration=a.duration, progress=not a.quiet)
+    with make_runner(a, Path(a.out)) as runner:
+        summary = sweep.run_sweep(Path(a.out), duration=a.duration, progress=not a.quiet,
+                                  runner=runner)
     print(_json(summary) if a.json else f"sweep written to {a.out} "
           f"({len(summary.get('rows', []))} runs): see {a.out}/sweep.md")
     return 0
@@ -224,12 +228,14 @@ def add_commands(sub) -> None:
     p.add_argument("--no-paper", action="store_true", help="skip the paper's parameter set")
     # The old spelling: compare has only ever run offline. Accepted, with a note.
     p.add_argument("--offline", action="store_true", help=argparse.SUPPRESS)
+    add_runner_options(p, 2)
     add_common(p)
     p.set_defaults(func=cmd_compare)
 
     p = subparser(sub, "sweep", "robustness sweep: payload, k_s, EI, 3 modes per link")
     p.add_argument("--out", default="out/sweep", metavar="DIR", help="report folder")
     p.add_argument("--duration", type=_finite, default=6.0, metavar="S", help="sim time [s]")
+    add_runner_options(p, 2)
     add_common(p)
     p.set_defaults(func=cmd_sweep)
 

@@ -10,8 +10,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["EXIT", "HelpFormatter", "Parser", "UserError", "add_common", "err", "note",
-           "subparser"]
+__all__ = ["EXIT", "HelpFormatter", "Parser", "UserError", "add_common", "add_runner_options",
+           "err", "make_runner", "note", "subparser"]
 
 #: Exit codes of flexarm (and of the run script and the plant).
 EXIT = {"ok": 0, "failed": 1, "usage": 2, "diverged": 3, "stalled": 4, "timeout": 124,
@@ -74,3 +74,56 @@ def subparser(sub, name: str, help_text: str, **kw) -> argparse.ArgumentParser:
     p = sub.add_parser(name, help=help_text, description=help_text,
                        formatter_class=HelpFormatter, **kw)
     return p
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _scheduler(text: str) -> str:
+    from .jobs import JobsError, parse_scheduler
+
+    try:
+        return parse_scheduler(text)
+    except JobsError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--scheduler: ")) from None
+
+
+def add_runner_options(p: argparse.ArgumentParser, jobs_default: int) -> None:
+    """Where the jobs of compare, sweep and study run, and their result cache:
+    --jobs, --scheduler, --cache, --no-cache (:mod:`flex_bringup.jobs`)."""
+    p.add_argument("--jobs", type=_positive, default=jobs_default, metavar="N",
+                   help="local worker processes (1: in this process)")
+    p.add_argument("--scheduler", type=_scheduler, default=None, metavar="ADDRESS",
+                   help="run the jobs on Dask: tcp://HOST:PORT (a running `dask scheduler`) "
+                        "or local:N (a cluster of N processes on 127.0.0.1); default: the "
+                        "local pool of --jobs processes")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--cache", default=None, metavar="DIR",
+                   help="result cache folder (default: OUT/cache); a rerun runs only the "
+                        "jobs missing there")
+    g.add_argument("--no-cache", action="store_true",
+                   help="run every job; read and store no result")
+
+
+def make_runner(args, out_dir):
+    """The job runner of ``args`` (:func:`add_runner_options`), checked before anything
+    runs: a cache folder that cannot be written or a scheduler that does not answer is a
+    :class:`UserError` (one line, exit code 2)."""
+    from .jobs import JobsError
+    from .jobs import make_runner as _make
+
+    cache = False if args.no_cache else (args.cache if args.cache else True)
+    try:
+        runner = _make(out_dir, args.jobs, args.scheduler, cache,
+                       progress=not getattr(args, "quiet", False))
+        runner.n_workers()  # connects to (or starts) the Dask scheduler now
+    except JobsError as exc:
+        raise UserError(str(exc)) from None
+    return runner

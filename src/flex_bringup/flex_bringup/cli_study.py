@@ -8,18 +8,18 @@ import json
 import os
 from pathlib import Path
 
-from .cli_common import add_common, note, subparser
+from .cli_common import add_common, add_runner_options, make_runner, note, subparser
 
 __all__ = ["add_commands", "cmd_study", "summary_lines"]
 
 
-def _jobs(text: str) -> int:
+def _sizes(text: str) -> dict:
     try:
-        v = int(text)
+        v = json.loads(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}") from None
+    if not isinstance(v, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
     return v
 
 
@@ -47,8 +47,11 @@ def cmd_study(a) -> int:
     from . import study
 
     out = Path(a.out)
-    note(a, f"study: writing {out} ({'quick' if a.quick else 'full'} plan, {a.jobs} jobs)")
-    data = study.study(out, quick=a.quick, jobs=a.jobs, progress=not a.quiet)
+    with make_runner(a, out) as runner:
+        note(a, f"study: writing {out} ({'quick' if a.quick else 'full'} plan, on "
+                f"{runner.describe()})")
+        data = study.study(out, quick=a.quick, progress=not a.quiet, runner=runner,
+                           sizes=a.sizes)
     if a.json:
         print(json.dumps(data, indent=2, ensure_ascii=False))
     else:
@@ -64,7 +67,9 @@ def add_commands(sub) -> None:
     p.add_argument("--out", default="out/study", metavar="DIR", help="report folder")
     p.add_argument("--quick", action="store_true",
                    help="reduced plan (one seed, fewer runs; a few minutes on 2 cores)")
-    p.add_argument("--jobs", type=_jobs, default=os.cpu_count() or 1, metavar="N",
-                   help="worker processes")
+    add_runner_options(p, os.cpu_count() or 1)
+    # Entries replacing the plan's sizes (a JSON object; for tests: a smaller plan through the
+    # very same command).
+    p.add_argument("--sizes", type=_sizes, default=None, help=argparse.SUPPRESS)
     add_common(p)
     p.set_defaults(func=cmd_study)

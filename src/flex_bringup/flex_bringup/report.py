@@ -29,11 +29,11 @@ run simulations or compute metrics do not pay for it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -48,6 +48,7 @@ from .metrics import T_D, UNITS, _peak, metrics
 # Names that lived here before the split and that other modules and the tests import from
 # flex_bringup.report (sweep.py: _RC, _STYLES), re-exported.
 from .figures import _RC, _STYLES, _wt_mag  # noqa: F401
+from .jobs import Progress  # noqa: F401
 from .metrics import (  # noqa: F401
     DECAY_MIN_SEGMENTS,
     DECAY_SEGMENT,
@@ -209,33 +210,10 @@ def write_report(out_dir, runs: dict, claims: list, metrics_by_name: dict,
 # ------------------------------------------------------------------------------------------
 # running
 # ------------------------------------------------------------------------------------------
-class Progress:
-    """A text progress bar on stderr, advanced as jobs complete."""
-
-    def __init__(self, total: int, label: str, enabled: bool = True, width: int = 24):
-        self.total, self.label, self.enabled, self.width = total, label, enabled, width
-        self.done, self.t0 = 0, time.monotonic()
-        self.tty = sys.stderr.isatty()
-
-    def update(self, note: str = "") -> None:
-        """Count one more job done; redraw."""
-        self.done += 1
-        if not self.enabled:
-            return
-        frac = self.done / max(self.total, 1)
-        fill = int(round(self.width * frac))
-        bar = "#" * fill + "-" * (self.width - fill)
-        msg = (f"{self.label} [{bar}] {self.done}/{self.total} "
-               f"{time.monotonic() - self.t0:6.1f} s  {note}")
-        end = "\n" if (not self.tty or self.done == self.total) else ""
-        sys.stderr.write(("\r" + msg.ljust(100) if self.tty else msg) + end)
-        sys.stderr.flush()
-
-
 def run_job(controller: str, gains: str, duration: float, params: ArmParams | None = None,
             design_params: ArmParams | None = None, dt: float = DT,
             want: str = "samples") -> dict:
-    """Build and run one closed loop (a process-pool worker; never raises).
+    """Build and run one closed loop (never raises).
 
     Returns
     -------
@@ -263,28 +241,51 @@ def run_job(controller: str, gains: str, duration: float, params: ArmParams | No
     return res
 
 
-def run_jobs(jobs_spec: list[tuple], jobs: int = 2, progress: bool = True,
-             label: str = "runs", labels: list[str] | None = None) -> list[dict]:
-    """Run :func:`run_job` for each argument tuple (in a pool of ``jobs`` processes).
+def run_case(job: dict) -> dict:
+    """The job function of compare and sweep: :func:`run_job` of a plain job.
 
-    Results come back in the order of ``jobs_spec``; ``jobs <= 1`` runs in this process.
-    ``labels`` name the jobs on the progress bar (default controller/gains).
+    ``job`` keys: ``controller``, ``gains``, ``duration`` [s], ``params`` and
+    ``design_params`` (ArmParams dicts or None), ``dt`` [s], ``want`` ('samples' or
+    'metrics'); ``cost`` orders the submission (:mod:`flex_bringup.jobs`).
     """
-    bar = Progress(len(jobs_spec), label, progress)
-    labels = labels or [f"{s[0]}/{s[1]}" for s in jobs_spec]
-    results: list = [None] * len(jobs_spec)
-    if jobs <= 1:
-        for k, spec in enumerate(jobs_spec):
-            results[k] = run_job(*spec)
-            bar.update(_note(results[k], labels[k]))
-        return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(run_job, *spec): k for k, spec in enumerate(jobs_spec)}
-        for fut in as_completed(futs):
-            k = futs[fut]
-            results[k] = fut.result()
-            bar.update(_note(results[k], labels[k]))
-    return results
+    params = ArmParams(**job["params"]) if job.get("params") else None
+    design = ArmParams(**job["design_params"]) if job.get("design_params") else None
+    return run_job(job["controller"], job["gains"], float(job["duration"]), params, design,
+                   float(job.get("dt", DT)), job.get("want", "samples"))
+
+
+def make_job(controller: str, gains: str, duration: float, params: ArmParams | None = None,
+             design_params: ArmParams | None = None, dt: float = DT,
+             want: str = "samples") -> dict:
+    """The plain job of :func:`run_case` (parameters as dicts, cost in control periods)."""
+    return dict(controller=controller, gains=gains, duration=float(duration),
+                params=params.to_dict() if params is not None else None,
+                design_params=design_params.to_dict() if design_params is not None else None,
+                dt=float(dt), want=want, cost=float(duration) / float(dt))
+
+
+def _failure(job, text) -> dict:
+    return dict(controller=job["controller"], gains=job["gains"], error=text,
+                build_s=math.nan, run_s=math.nan)
+
+
+def run_jobs(jobs_spec: list, jobs: int = 2, progress: bool = True, label: str = "runs",
+             labels: list[str] | None = None, runner=None) -> list[dict]:
+    """Run :func:`run_case` for each job (a :func:`make_job` dict, or a :func:`run_job`
+    argument tuple) through the job runner (:mod:`flex_bringup.jobs`: ``runner``, or a
+    local pool of ``jobs`` processes, ≤ 1 in this process), longest first.
+
+    Results come back in the order of ``jobs_spec``; ``labels`` name the jobs on the
+    progress line (default controller/gains).
+    """
+    from .jobs import run_jobs as _run
+
+    plan = [s if isinstance(s, dict) else make_job(*s) for s in jobs_spec]
+    labels = labels or [f"{j['controller']}/{j['gains']}" for j in plan]
+    for j, lab in zip(plan, labels, strict=True):
+        j["label"] = lab
+    return _run(run_case, plan, runner=runner, workers=jobs, label=label, progress=progress,
+                name=lambda job, res: _note(res, job["label"]), failure=_failure)
 
 
 def _note(res, what):
@@ -339,11 +340,15 @@ def _evidence(name, samples, gains):
 
 
 def compare(out_dir, gains: str = "tuned", duration: float = 6.0, also_paper: bool = True,
-            jobs: int = 2, progress: bool = True) -> dict:
+            jobs: int = 2, progress: bool = True, *, scheduler: str | None = None,
+            cache=True, runner=None) -> dict:
     """Run SNHC and SCLC on the nominal plant and write the full report.
 
-    Runs ``gains`` (and, with ``also_paper``, the paper's set too) for both controllers in
-    a pool of ``jobs`` processes; samples come back to this process. For each gain set
+    Runs ``gains`` (and, with ``also_paper``, the paper's set too) for both controllers
+    through the job runner (:mod:`flex_bringup.jobs`: a pool of ``jobs`` processes, or Dask
+    at ``scheduler``; ``cache``: True ``out_dir/cache``, a folder, or False); samples come
+    back to this process (``runner``: a :class:`flex_bringup.jobs.Runner` to use instead,
+    left open). For each gain set
     ``g`` writes ``out_dir/g/`` (metrics.json, metrics.md, claims.md, figures; a diverged
     run is kept and marked, a run that failed to build is listed under ``errors``), and
     ``out_dir/fig04_uncertainty.png`` and ``out_dir/summary.json``.
@@ -365,9 +370,16 @@ def compare(out_dir, gains: str = "tuned", duration: float = 6.0, also_paper: bo
     # SCLC has one parameter set (the paper gives none): run it once, report it in every set.
     spec = [(c, g, duration) for g in sets for c in ("snhc", "sclc")
             if c == "snhc" or g == sets[0]]
-    if progress:
-        _log(f"compare: {len(spec)} runs of {duration:g} s on {jobs} process(es)")
-    results = run_jobs(spec, jobs, progress, "compare")
+    from .jobs import format_estimate, make_runner
+
+    plan = [make_job(*s) for s in spec]
+    own = runner is None
+    runner = make_runner(out_dir, jobs, scheduler, cache, progress) if own else runner
+    with runner if own else contextlib.nullcontext(runner):
+        if progress:
+            _log(format_estimate("compare", runner.estimate(run_case, plan),
+                                 f" (runs of {duration:g} s)"))
+        results = run_jobs(plan, progress=progress, label="compare", runner=runner)
     summary: dict = dict(out_dir=str(out_dir), duration_s=duration, sets={})
     for g in sets:
         runs, mets, errors, timing = {}, {}, {}, {}

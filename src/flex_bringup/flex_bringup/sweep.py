@@ -18,15 +18,17 @@ modes_3       3 assumed modes per link (the designs keep their 1-mode fast model
               the first modal coordinate of each link)
 ============  =========================================================================
 
-Runs go to a pool of ``jobs`` processes; each worker returns only the metrics of its run
-(small to pickle). Outputs in ``out_dir``: sweep.json (every metric of every run, the case
-parameters, timing, errors), sweep.md (table of the main metrics) and one PNG per main
+Runs go to the job runner (:mod:`flex_bringup.jobs`: a pool of ``jobs`` processes or Dask,
+each result cached); each job returns only the metrics of its run (small to pickle).
+Outputs in ``out_dir``: sweep.json (every metric of every run, the case parameters, timing,
+errors), sweep.md (table of the main metrics) and one PNG per main
 metric (``sweep_<metric>.png``, x = case, bars for both controllers, one panel per
 joint/link).
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import sys
@@ -37,7 +39,8 @@ import numpy as np
 
 from flex_plant_sim.params import ArmParams
 
-from .report import _RC, _STYLES, _dump_json, run_jobs, to_jsonable
+from .jobs import format_estimate, make_runner
+from .report import _RC, _STYLES, _dump_json, make_job, run_case, run_jobs, to_jsonable
 
 __all__ = ["CASES", "SWEEP_METRICS", "case_params", "run_sweep"]
 
@@ -88,7 +91,8 @@ def _log(msg):
 
 
 def run_sweep(out_dir, duration: float = 6.0, jobs: int = 2, cases=None,
-              controllers=_CONTROLLERS, gains: str = "tuned", progress: bool = True) -> dict:
+              controllers=_CONTROLLERS, gains: str = "tuned", progress: bool = True, *,
+              scheduler: str | None = None, cache=True, runner=None) -> dict:
     """Run every case for both controllers and write the table and plots.
 
     Parameters
@@ -98,13 +102,20 @@ def run_sweep(out_dir, duration: float = 6.0, jobs: int = 2, cases=None,
     duration : float
         Length of each run [s].
     jobs : int
-        Worker processes (``ProcessPoolExecutor``; ≤ 1 runs in this process).
+        Local worker processes (``ProcessPoolExecutor``; ≤ 1 runs in this process).
     cases : list of str, optional
         Case names of :data:`CASES` (default all, in that order).
     controllers : sequence of {'snhc', 'sclc'}
     gains : {'tuned', 'paper'}
     progress : bool
         Text progress bar on stderr.
+    scheduler : str, optional
+        Dask instead of the local pool: ``tcp://HOST:PORT`` or ``local:N``
+        (:mod:`flex_bringup.jobs`).
+    cache : bool or path
+        The result cache: True ``out_dir/cache``, a folder, or False (run everything).
+    runner : flex_bringup.jobs.Runner, optional
+        Run on this runner instead (left open).
 
     Returns
     -------
@@ -118,14 +129,18 @@ def run_sweep(out_dir, duration: float = 6.0, jobs: int = 2, cases=None,
     cases = list(CASES) if cases is None else list(cases)
     nominal = ArmParams()
     plants = {c: case_params(c, nominal) for c in cases}
-    spec = [(ctrl, gains, duration, plants[c], nominal, 1e-3, "metrics")
+    plan = [make_job(ctrl, gains, duration, plants[c], nominal, 1e-3, "metrics")
             for c in cases for ctrl in controllers]
     keys = [(c, ctrl) for c in cases for ctrl in controllers]
-    if progress:
-        _log(f"sweep: {len(spec)} runs ({len(cases)} cases × {len(controllers)} "
-             f"controllers) of {duration:g} s on {jobs} process(es)")
-    results = run_jobs(spec, jobs, progress, "sweep",
-                       labels=[f"{c}/{ctrl}" for c, ctrl in keys])
+    own = runner is None
+    runner = make_runner(out_dir, jobs, scheduler, cache, progress) if own else runner
+    with runner if own else contextlib.nullcontext(runner):
+        if progress:
+            _log(format_estimate("sweep", runner.estimate(run_case, plan),
+                                 f" ({len(cases)} cases × {len(controllers)} controllers, "
+                                 f"{duration:g} s)"))
+        results = run_jobs(plan, progress=progress, label="sweep", runner=runner,
+                           labels=[f"{c}/{ctrl}" for c, ctrl in keys])
     rows = []
     for (case, ctrl), res in zip(keys, results, strict=True):
         rows.append(dict(case=case, controller=ctrl.upper(), error=res["error"],

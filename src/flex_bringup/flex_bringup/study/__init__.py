@@ -1,6 +1,8 @@
 """The study behind the claims: every configuration against SCLC, with valid metrics.
 
-:func:`study` runs, in one process pool (``ProcessPoolExecutor``, progress on stderr):
+:func:`study` runs, through the job runner (:mod:`flex_bringup.jobs`: a local process pool,
+or Dask with ``scheduler``; longest first, progress on stderr, each result cached so that a
+rerun or a resumed study runs only what is missing):
 
 - the fast designs over the θ̄2 grid (faithful paper H∞, the paper's weights literally in
   physical time, the tuned set) with the damping of every closed-loop mode, and the check
@@ -125,6 +127,7 @@ stands for NaN / not defined. Top-level keys:
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import time
@@ -135,7 +138,7 @@ from .learning import lr_sweep, repeated_trials
 from .linear import continuous_poles, discrete_eigs, linearise_loop, sensor_margins, slowest_pole
 from .montecarlo import SCENARIOS, monte_carlo
 from .plan import _plan, _sizes
-from .runs import _run_pool, run_case
+from .runs import run_case
 from .trajectories import QuinticReference, RepeatedTrajectory
 from .writer import SCHEMA_VERSION, _log, _report, rebuild_report
 
@@ -183,7 +186,8 @@ __all__ = [
 # The entry point reads _sizes and SCENARIOS from this namespace: what a caller
 # (or a test) patches on flex_bringup.study is what the study runs.
 def study(out_dir, quick: bool = False, jobs: int | None = os.cpu_count(),
-          progress: bool = True) -> dict:
+          progress: bool = True, *, scheduler: str | None = None, cache=True,
+          runner=None, sizes: dict | None = None) -> dict:
     """Run the whole study and write ``study.json``, ``study.md`` and the figures.
 
     Parameters
@@ -194,25 +198,45 @@ def study(out_dir, quick: bool = False, jobs: int | None = os.cpu_count(),
         A reduced plan (one seed, fewer configurations, draws, gains, trials and shorter
         auxiliary runs; a few minutes on 2 cores) with the same schema.
     jobs : int
-        Worker processes (``ProcessPoolExecutor``; ≤ 1 runs in this process).
+        Local worker processes (``ProcessPoolExecutor``; ≤ 1 runs in this process).
     progress : bool
         Progress on stderr.
+    scheduler : str, optional
+        Run on Dask instead: ``tcp://HOST:PORT`` (a running scheduler) or ``local:N`` (a
+        LocalCluster of N processes); see :mod:`flex_bringup.jobs`.
+    cache : bool or path
+        The result cache: True ``out_dir/cache``, a folder, or False (run everything, store
+        nothing). A rerun or a resumed study runs only the jobs missing there.
+    runner : flex_bringup.jobs.Runner, optional
+        Run on this runner instead (``jobs``, ``scheduler`` and ``cache`` are then its own;
+        it stays open).
+    sizes : dict, optional
+        Entries replacing those of the plan's sizes (:func:`_sizes`; for tests).
 
     Returns
     -------
     dict
         The content of study.json (JSON-ready; schema in the module docstring).
     """
+    from ..jobs import format_estimate, make_runner
+    from .runs import _failure, _note, _run_any
+
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    jobs = max(1, int(jobs or 1))
     P = _sizes(quick)
+    P.update(sizes or {})
     plan = _plan(P, SCENARIOS)
-    _log(f"study: {len(plan)} jobs ({'quick' if quick else 'full'}) on {jobs} process(es)",
-         progress)
-    results = _run_pool(plan, jobs, progress, "study")
+    own = runner is None
+    runner = make_runner(out_dir, jobs, scheduler, cache, progress) if own else runner
+    with runner if own else contextlib.nullcontext(runner):
+        est = runner.estimate(_run_any, plan)
+        _log(format_estimate("study", est, f" ({'quick' if quick else 'full'} plan)"),
+             progress)
+        results = runner.map(_run_any, plan, label="study", name=lambda job, res: _note(res),
+                             failure=_failure, progress=progress)
+        workers = est["workers"]
     with open(out_dir / "study_raw.pkl", "wb") as fh:  # the runs, before any processing
-        pickle.dump(dict(quick=quick, jobs=jobs, sizes=P, plan=plan, results=results,
+        pickle.dump(dict(quick=quick, jobs=workers, sizes=P, plan=plan, results=results,
                          wall_s=time.perf_counter() - t0), fh)
-    return _report(out_dir, quick, jobs, P, plan, results, t0, progress)
+    return _report(out_dir, quick, workers, P, plan, results, t0, progress)

@@ -13,7 +13,7 @@ import numpy as np
 from flex_plant_sim.params import ArmParams
 
 from .configs import DT, _by_name
-from .plots import _fig_mc, _write_part
+from .plots import _fig_mc, _running_median, _write_part
 from .runs import _job, _run_pool
 
 __all__ = ["MC_METRICS", "MC_RANGES", "SCENARIOS", "mc_draw", "monte_carlo"]
@@ -74,6 +74,7 @@ def _mc_section(res, P) -> dict:
             q = (np.percentile(arr, [0, 25, 50, 75, 100]).tolist() if arr.size
                  else [math.nan] * 5)
             out["metrics"][name][key] = dict(values=v, quartiles=q)
+    out["convergence"] = _convergence(vals, P["mc_draws"])
     if "tuned" in vals and "sclc" in vals:
         for key in MC_METRICS:
             a, b = vals["tuned"][key], vals["sclc"][key]
@@ -84,6 +85,16 @@ def _mc_section(res, P) -> dict:
                     n=len(pairs), snhc_better_fraction=float(np.mean([x < y for x, y in pairs])),
                     median_ratio=float(np.median(ratio)) if ratio.size else math.nan)
     return out
+
+
+def _convergence(vals: dict, n_draws: int) -> dict:
+    """Each median of :data:`MC_METRICS` over the first n draws, n on a 1-2-5 grid up to
+    ``n_draws`` (the convergence plot draws every n)."""
+    ns = sorted({n for n in (5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000) if n < n_draws}
+                | {n_draws})
+    median = {name: {key: _running_median([by[k] for k in sorted(by)], ns)
+                     for key, by in d.items()} for name, d in vals.items()}
+    return dict(n=ns, median=median)
 
 
 def _scenario_section(res) -> dict:
@@ -104,7 +115,7 @@ def _scenario_section(res) -> dict:
 # ==========================================================================================
 # the Monte Carlo as a command of its own
 # ==========================================================================================
-def monte_carlo(out_dir=None, n_draws: int = 50, duration: float = 6.0,
+def monte_carlo(out_dir=None, n_draws: int = 1000, duration: float = 6.0,
                 configs=("tuned", "sclc"), jobs: int | None = os.cpu_count(),
                 progress: bool = True) -> dict:
     """Monte Carlo over plant mismatch neither controller knows (:data:`MC_RANGES`): the

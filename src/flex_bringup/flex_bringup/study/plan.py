@@ -33,7 +33,7 @@ def _sizes(quick: bool) -> dict:
                 trial_configs=("sclc", "tuned_v0_zero", "tuned", "tuned_f100"),
                 tradeoff_s=8.0, omega_n=(1.5, 2.0, 3.0, 4.0, 6.0, 8.0),
                 K_D=(0.5, 1.0, 1.5, 2.5, 3.0, 3.5), K_D_rotor=(0.5, 1.0, 2.5, 5.0, 10.0, 20.0),
-                mc_draws=50, mc_s=6.0, scen_s=8.0, paper_rotor_s=6.0, n_grid=13, div_s=0.3,
+                mc_draws=1000, mc_s=6.0, scen_s=8.0, paper_rotor_s=12.0, n_grid=13, div_s=0.3,
                 sensor_fast=("paper", "tuned"),
                 pole_scan=tuple(k * math.pi / 6 for k in range(7)))
 

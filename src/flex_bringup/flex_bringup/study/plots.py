@@ -32,7 +32,7 @@ def _figures(out_dir: Path, data: dict, claim_runs: dict, sec: dict) -> list[Pat
 
     made = []
     for fn in (_fig_design, _fig_sensor, _fig_learning, _fig_lr, _fig_trials, _fig_tradeoff,
-               _fig_mc, _fig_decay):
+               _fig_mc, _fig_mc_convergence, _fig_decay):
         try:
             with matplotlib.rc_context(_RC):
                 path = fn(out_dir, data, claim_runs, sec)
@@ -203,24 +203,65 @@ def _fig_tradeoff(out_dir, data, *_):
     return path
 
 
+#: The Monte Carlo metrics of the box plots and the convergence plot: (key, scale, label).
+_MC_KEYS = (("e1_rms_rad", 1e3, "RMS $e_1$ [mrad]"), ("e2_rms_rad", 1e3, "RMS $e_2$ [mrad]"),
+            ("delta1_offman_rms_rad", 1e3, r"RMS $\delta_1-\bar\delta_1$ [mrad]"),
+            ("v1_offman_rms_after_td_m", 1e3, "residual $v_1$ [mm]"),
+            ("v2_offman_rms_after_td_m", 1e3, "residual $v_2$ [mm]"),
+            ("u1_rms_Nm", 1.0, "RMS $u_1$ [N m]"))
+
+
 def _fig_mc(out_dir, data, *_):
     mc = data.get("monte_carlo") or {}
     if not mc.get("metrics"):
         return None
-    keys = [("e1_rms_rad", 1e3, "RMS $e_1$ [mrad]"), ("e2_rms_rad", 1e3, "RMS $e_2$ [mrad]"),
-            ("delta1_offman_rms_rad", 1e3, r"RMS $\delta_1-\bar\delta_1$ [mrad]"),
-            ("v1_offman_rms_after_td_m", 1e3, "residual $v_1$ [mm]"),
-            ("v2_offman_rms_after_td_m", 1e3, "residual $v_2$ [mm]"),
-            ("u1_rms_Nm", 1.0, "RMS $u_1$ [N m]")]
     fig, ax = _fig(2, 3, 5.0, f"Monte Carlo over plant mismatch ({mc['n_draws']} draws)")
     names = list(mc["metrics"])
-    for k, (key, sc, lab) in enumerate(keys):
+    for k, (key, sc, lab) in enumerate(_MC_KEYS):
         a = ax[k // 3, k % 3]
         vals = [[sc * v for v in mc["metrics"][n][key]["values"] if v is not None]
                 for n in names]
         a.boxplot(vals, tick_labels=names, widths=0.5)
         a.set_ylabel(lab)
     path = out_dir / "fig_study_montecarlo.png"
+    fig.savefig(path)
+    return path
+
+
+def _running_median(values, ns=None) -> list:
+    """Median of the finite values among the first n draws, for each n of ``ns`` (default
+    1 … len(values)); None where none is finite."""
+    v = np.array([math.nan if x is None else float(x) for x in values], float)
+    ns = range(1, len(v) + 1) if ns is None else ns
+    out = []
+    for n in ns:
+        head = v[:n][np.isfinite(v[:n])]
+        out.append(float(np.median(head)) if head.size else None)
+    return out
+
+
+def _fig_mc_convergence(out_dir, data, *_):
+    """Each Monte Carlo median (the box plots' metrics) against the number of draws."""
+    mc = data.get("monte_carlo") or {}
+    if not mc.get("metrics") or mc.get("n_draws", 0) < 2:
+        return None
+    fig, ax = _fig(2, 3, 5.0, f"Monte Carlo: the median against the number of draws "
+                   f"({mc['n_draws']} draws)")
+    for k, (key, sc, lab) in enumerate(_MC_KEYS):
+        a = ax[k // 3, k % 3]
+        for j, name in enumerate(mc["metrics"]):
+            vals = mc["metrics"][name][key]["values"]
+            med = _running_median(vals)
+            n = np.arange(1, len(vals) + 1)
+            y = np.array([math.nan if m is None else sc * m for m in med])
+            a.plot(n, y, label=name, **_style(j))
+            if med and med[-1] is not None:
+                a.axhline(sc * med[-1], color=_style(j)["color"], ls=":", lw=0.6)
+        a.set_xscale("log")
+        a.set_xlabel("draws")
+        a.set_ylabel(f"median {lab}")
+    ax[0, 0].legend()
+    path = out_dir / "fig_study_mc_convergence.png"
     fig.savefig(path)
     return path
 

@@ -1,20 +1,20 @@
-"""The jobs of the study: one closed-loop run (:func:`run_case`, a process-pool worker that
-never raises), the analyses of :mod:`flex_bringup.study.linear` run as jobs beside the runs,
-and the pool that runs them (``ProcessPoolExecutor``, longest first, progress on stderr)."""
+"""The jobs of the study: one closed-loop run (:func:`run_case`, a job function that never
+raises), the analyses of :mod:`flex_bringup.study.linear` run as jobs beside the runs
+(:func:`_run_any` is the job function of both), and :func:`_run_pool`, which hands them to
+the job runner (:mod:`flex_bringup.jobs`: longest first, progress on stderr, cached)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 
 import numpy as np
 
 from flex_plant_sim.params import ArmParams
 
 from ..metrics import T_D, _decay_rate, _rms, envelope_decay, metrics
-from ..report import Progress, to_jsonable
+from ..report import to_jsonable
 from .configs import Config, make_stack
 from .linear import _config_poles, _design_summary, mapping_check, sensor_curves, sensor_margins
 from .trajectories import RepeatedTrajectory
@@ -23,7 +23,7 @@ __all__ = ["run_case"]
 
 
 # ==========================================================================================
-# one run (a process-pool worker; never raises)
+# one run (a job function; never raises)
 # ==========================================================================================
 def _noise_measure(spec: dict, modes: int):
     """measure(x, k) adding white noise: σ per state group (rad, rad/s, modal units)."""
@@ -170,7 +170,7 @@ def _job(config: Config, duration: float, **kw) -> dict:
 
 
 # ==========================================================================================
-# the pool (runs and analyses, longest first)
+# the job function of the study (runs and analyses) and the runner
 # ==========================================================================================
 _ANALYSES = {"sensor_margins": sensor_margins, "sensor_curves": sensor_curves,
              "mapping_check": mapping_check, "design": _design_summary,
@@ -195,27 +195,25 @@ def _run_any(job: dict) -> dict:
     return res
 
 
-def _run_pool(jobs_spec: list[dict], jobs: int, progress: bool, label: str) -> list[dict]:
-    """Run each job (a run or an analysis) in ``jobs`` processes; results in input order.
+def _run_pool(jobs_spec: list[dict], jobs: int, progress: bool, label: str,
+              runner=None) -> list[dict]:
+    """Run each job (a run or an analysis) through the job runner (:mod:`flex_bringup.jobs`:
+    ``runner``, or a local pool of ``jobs`` processes); results in input order, submitted
+    longest first (their ``cost``)."""
+    from ..jobs import run_jobs
 
-    Jobs are submitted longest first (their ``cost``) so that both cores stay busy."""
-    bar = Progress(len(jobs_spec), label, progress)
-    results: list = [None] * len(jobs_spec)
-    if not jobs_spec:
-        return results
-    order = sorted(range(len(jobs_spec)), key=lambda k: -float(jobs_spec[k].get("cost", 1.0)))
-    if jobs <= 1:
-        for k in order:
-            results[k] = _run_any(jobs_spec[k])
-            bar.update(_note(results[k]))
-        return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        futs = {pool.submit(_run_any, jobs_spec[k]): k for k in order}
-        for fut in as_completed(futs):
-            k = futs[fut]
-            results[k] = fut.result()
-            bar.update(_note(results[k]))
-    return results
+    return run_jobs(_run_any, jobs_spec, runner=runner, workers=jobs, label=label,
+                    progress=progress, name=lambda job, res: _note(res), failure=_failure)
+
+
+def _job_name(job) -> str:
+    return f"analysis/{job['tag']}" if "analysis" in job else _job_key(job)
+
+
+def _failure(job, text) -> dict:
+    """The result of a job that could not run (its worker lost for good, other code)."""
+    return dict(job=_job_name(job), error=text, metrics=None, value=None, outcome="error",
+                wall_s=math.nan)
 
 
 def _note(res):
