@@ -116,14 +116,20 @@ def make_runner(args, out_dir):
     """The job runner of ``args`` (:func:`add_runner_options`), checked before anything
     runs: a cache folder that cannot be written or a scheduler that does not answer is a
     :class:`UserError` (one line, exit code 2)."""
-    from .jobs import JobsError
-    from .jobs import make_runner as _make
+    from pathlib import Path
 
-    cache = False if args.no_cache else (args.cache if args.cache else True)
+    from .jobs import Cache, JobsError, Runner
+
+    folder = None if args.no_cache else Path(args.cache or Path(out_dir) / "cache")
+    runner = None
     try:
-        runner = _make(out_dir, args.jobs, args.scheduler, cache,
-                       progress=not getattr(args, "quiet", False))
+        runner = Runner(workers=args.jobs, scheduler=args.scheduler,
+                        progress=not getattr(args, "quiet", False))
         runner.n_workers()  # connects to (or starts) the Dask scheduler now
+        if folder is not None:
+            runner.cache = Cache(folder)
     except JobsError as exc:
+        if runner is not None:
+            runner.close()
         raise UserError(str(exc)) from None
     return runner

@@ -99,7 +99,7 @@ ROS_PREFIXES = ("rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "se
 #: with the Python loop, the analyses alike).
 DEFAULT_SECONDS_PER_COST = 2.5e-4
 #: Seconds to wait for a Dask scheduler to answer.
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 
 
 class JobsError(ValueError):

@@ -46,7 +46,8 @@ stands for NaN / not defined. Top-level keys:
 ``schema_version`` : int
     1.
 ``meta`` : object
-    ``quick``, ``jobs``, ``n_jobs``, ``started`` (ISO time), ``wall_s``, ``sizes`` (the
+    ``quick``, ``jobs`` (jobs that ran at once: local processes or Dask worker threads),
+    ``n_jobs``, ``started`` (ISO time), ``wall_s``, ``sizes`` (the
     plan: run lengths, seeds, grids, configurations per part), ``dt_s``, ``t_d_s``,
     ``baseline`` (its configuration), ``decay_segment_s``, ``decay_min_segments``.
 ``errors`` : list of {``job``, ``error``}
@@ -115,7 +116,8 @@ stands for NaN / not defined. Top-level keys:
     ``n_draws``, ``ranges``, ``draws`` (the plants), ``diverged`` ({controller: count}),
     ``metrics`` ({controller: {metric: {``values`` per draw, ``quartiles`` [min, q1,
     median, q3, max]}}}), ``paired`` ({metric: ``n``, ``snhc_better_fraction``,
-    ``median_ratio``}).
+    ``median_ratio``}), ``convergence`` (``n``: numbers of draws on a 1-2-5 grid up to
+    ``n_draws``; ``median``: {controller: {metric: the median over the first n draws}}).
 ``scenarios`` : {scenario: {controller: row}}
     'nominal', 'torque_limit', 'sensor_noise', 'delay_1' (:data:`SCENARIOS`): ``outcome``,
     ``cause``, ``t_event_s`` and main metrics.

@@ -298,6 +298,9 @@ def _robust_text(data) -> list[str]:
                                                        "1_offman_rms_rad", "1_rms_Nm"))]
         out.append(f"Monte Carlo over {mc['n_draws']} plants neither controller knows "
                    f"(diverged: {mc.get('diverged')}): " + "; ".join(parts) + ".")
+    settle = _mc_settling(mc.get("convergence") or {})
+    if settle:
+        out.append(settle)
     sc = data.get("scenarios") or {}
     parts = []
     for scen, d in sc.items():
@@ -316,6 +319,31 @@ def _robust_text(data) -> list[str]:
     if parts:
         out.append("Scenarios: " + "; ".join(parts) + ".")
     return out
+
+
+def _mc_settling(conv: dict) -> str | None:
+    """How far the Monte Carlo medians still move over the second half of the draws."""
+    ns = conv.get("n") or []
+    if len(ns) < 2:
+        return None
+    n_end = ns[-1]
+    half = [k for k, n in enumerate(ns) if n <= n_end / 2]
+    if not half:
+        return None
+    k0 = half[-1]
+    worst = None
+    for name, d in (conv.get("median") or {}).items():
+        for key, med in d.items():
+            a, b = med[k0], med[-1]
+            if a is None or b is None or b == 0:
+                continue
+            change = abs(a - b) / abs(b)
+            if worst is None or change > worst[0]:
+                worst = (change, name, key)
+    if worst is None:
+        return None
+    return (f"Monte Carlo convergence: from {ns[k0]} to {n_end} draws every median moves by "
+            f"at most {_f(100 * worst[0], '.2g')} % (the largest: {worst[2]} of {worst[1]}).")
 
 
 def conclusions(data: dict) -> list[str]:

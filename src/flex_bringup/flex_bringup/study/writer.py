@@ -235,6 +235,16 @@ def _markdown(data: dict) -> str:
             pb = (mc.get("paired") or {}).get(key, {})
             cells.append(f"{_f(100 * pb['snhc_better_fraction'] if pb else None, '.0f')} %")
             L.append(f"| `{key}` | " + " | ".join(cells) + " |")
+    conv = mc.get("convergence") or {}
+    if conv.get("n") and conv.get("median"):
+        keys = ("e1_rms_rad", "v1_offman_rms_after_td_m", "u1_rms_Nm")
+        L += ["", "### Monte Carlo convergence (the median over the first n draws)", "",
+              "| n | " + " | ".join(f"{name} `{k}`" for name in conv["median"] for k in keys)
+              + " |", "|---:|" + "---:|" * (len(conv["median"]) * len(keys))]
+        for j, n in enumerate(conv["n"]):
+            cells = [_f(conv["median"][name].get(k, [None] * (j + 1))[j])
+                     for name in conv["median"] for k in keys]
+            L.append(f"| {n} | " + " | ".join(cells) + " |")
     sc = data.get("scenarios") or {}
     if sc:
         L += ["", "## Scenarios", "", "| scenario | controller | outcome | RMS e1/e2 [mrad] | "

@@ -1,0 +1,48 @@
+"""The bigger study of issue 16: 1000 Monte Carlo plants with a convergence summary, the
+paper gains on α over the full 12 s, and the plan's size and estimate."""
+
+import pytest
+
+from flex_bringup import jobs as J
+from flex_bringup import study as S
+from flex_bringup.study.findings import _mc_settling
+from flex_bringup.study.montecarlo import _convergence
+from flex_bringup.study.plots import _running_median
+from flex_bringup.study.runs import _run_any
+
+
+def test_running_median_skips_missing_draws():
+    assert _running_median([3.0, None, 1.0, 2.0, 10.0]) == [3.0, 3.0, 2.0, 2.0, 2.5]
+    assert _running_median([None, 4.0], ns=[1, 2]) == [None, 4.0]
+    assert _running_median([5.0, 1.0, 3.0], ns=[3]) == [3.0]
+
+
+def test_convergence_grid_and_settling_sentence():
+    vals = {"tuned": {"e1_rms_rad": {k: float(k % 7) for k in range(30)}},
+            "sclc": {"e1_rms_rad": {k: 1.0 + (k == 3) for k in range(30)}}}
+    conv = _convergence(vals, 30)
+    assert conv["n"] == [5, 10, 20, 30]
+    assert conv["median"]["tuned"]["e1_rms_rad"] == _running_median(
+        [float(k % 7) for k in range(30)], [5, 10, 20, 30])
+    text = _mc_settling(conv)
+    # from 10 to 30 draws: tuned's median 2 → 3 (33 %), sclc's 1 → 1
+    assert text.startswith("Monte Carlo convergence: from 10 to 30 draws")
+    assert "33 %" in text and "e1_rms_rad of tuned" in text
+
+
+def test_full_plan_has_1000_plants_and_the_12_s_paper_rotor_run():
+    P = S._sizes(False)
+    plan = S._plan(P, S.SCENARIOS)
+    mc = [j for j in plan if j["section"] == "mc"]
+    assert len(mc) == 2 * 1000 and P["mc_draws"] == 1000
+    # the same distribution as before: draw k is the same plant whatever the size
+    assert mc[2 * 49]["params"] == S.mc_draw(49).to_dict()
+    pr = [j for j in plan if j["section"] == "claims_short" and j["key"] == "paper_rotor_20us"]
+    assert len(pr) == 1 and pr[0]["duration"] == P["claims_s"] == 12.0
+    assert pr[0]["cost"] == pytest.approx(12.0 / 2e-5)
+    # the estimate of the plan: its size, and the 12 s run at 20 µs as the longest job
+    est = J.Runner(workers=2, progress=False).estimate(_run_any, plan)
+    assert est["to_run"] == len(plan) > 2000
+    assert est["longest_s"] == pytest.approx(6e5 * J.DEFAULT_SECONDS_PER_COST)
+    total = sum(j.get("cost", 1.0) for j in plan) * J.DEFAULT_SECONDS_PER_COST
+    assert total / 2 <= est["seconds"] < total / 2 + est["longest_s"]
