@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import ast
 import concurrent.futures as cf
+import contextlib
 import dataclasses
 import functools
 import hashlib
@@ -59,6 +60,7 @@ import pickle
 import re
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -485,8 +487,9 @@ def _execute(fn: Callable, job: dict):
 
 
 def _ignore_sigint() -> None:
-    """Pool workers leave Ctrl-C to the parent, which stops them."""
+    """Pool workers leave Ctrl-C to the parent, which stops them (SIGTERM: they end)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _default_failure(job: dict, text: str) -> dict:
@@ -693,9 +696,10 @@ class Runner:
             back = self._serial
         done = back(fn, jobs, order, keys, label)
         try:
-            for i, worker_code, res, text, seconds in done:
-                self._take(i, worker_code, res, text, seconds, jobs, keys, code, cost,
-                           results, failure, name, bar)
+            with _sigterm_as_interrupt():
+                for i, worker_code, res, text, seconds in done:
+                    self._take(i, worker_code, res, text, seconds, jobs, keys, code, cost,
+                               results, failure, name, bar)
         finally:
             done.close()  # stops the back end at once when this loop is left early
         return results
@@ -764,6 +768,24 @@ class Runner:
         except BaseException:
             client.cancel(list(futs))
             raise
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """SIGTERM ends a plan like Ctrl-C (the workers stopped, the cache kept), in the main
+    thread; elsewhere nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
 
 
 def _takes_n_workers(client) -> bool:
