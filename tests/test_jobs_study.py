@@ -241,3 +241,25 @@ def one_line(r, *needles):
     for n in needles:
         assert n in lines[0], (n, lines[0])
     return lines[0]
+
+
+@pytest.mark.slow
+def test_sweep_and_compare_run_on_dask_and_from_the_cache(tmp_path):
+    """sweep and compare take the same runner options: Dask gives the pool's numbers, and a
+    rerun reads every result from the cache."""
+    rows = {}
+    for name, more in (("pool", []), ("dask", ["--scheduler", "local:1"])):
+        r = flexarm("sweep", "--duration", "0.05", "--out", tmp_path / name, *more, "--json")
+        assert r.returncode == 0, r.stderr[-3000:]
+        rows[name] = [(x["case"], x["controller"], x["error"], x["metrics"])
+                      for x in json.loads(r.stdout)["rows"]]
+    assert rows["dask"] == rows["pool"] and len(rows["pool"]) == 18
+    out = tmp_path / "compare"
+    first = flexarm("compare", "--duration", "0.05", "--no-paper", "--out", out)
+    assert first.returncode == 0, first.stderr[-3000:]
+    assert "compare: 2 jobs (runs of 0.05 s); 2 to run on 2 workers" in first.stderr
+    m1 = json.loads((out / "tuned" / "metrics.json").read_text())
+    again = flexarm("compare", "--duration", "0.05", "--no-paper", "--out", out)
+    assert again.returncode == 0 and "every result in the cache" in again.stderr
+    m2 = json.loads((out / "tuned" / "metrics.json").read_text())
+    assert m2 == m1 and m1["metrics"]["SCLC"]["t_end_s"] == pytest.approx(0.05)
