@@ -751,6 +751,9 @@ class Runner:
         import distributed
 
         client = self._dask()
+        if self.progress and not client.scheduler_info()["workers"]:
+            print(f"{label}: the scheduler at {self.scheduler} has no worker yet; the jobs wait "
+                  f"for one (`dask worker {self.scheduler}`)", file=sys.stderr, flush=True)
         futs = {}
         try:
             for rank, i in enumerate(order):
