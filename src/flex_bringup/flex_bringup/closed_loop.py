@@ -32,7 +32,7 @@ from flex_trajectory.core import QuinticTrajectory, Reference
 from .chain import ChainFault, ControlChain
 from .samples import Samples
 
-__all__ = ["Stack", "build_stack", "loop_spectral_radius", "run_offline"]
+__all__ = ["ENGINES", "Stack", "build_stack", "loop_spectral_radius", "run_offline"]
 
 
 @dataclasses.dataclass
@@ -123,8 +123,12 @@ class _Recorder:
         pass
 
 
+#: Engines of :func:`run_offline`.
+ENGINES = ("auto", "compiled", "reference")
+
+
 def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
-                measure=None, delay_periods: int = 0) -> Samples:
+                measure=None, delay_periods: int = 0, engine: str = "auto") -> Samples:
     """Run the closed loop and record every signal.
 
     The run ends early, recorded with its time and cause (``Samples.outcome`` 'diverged'),
@@ -140,15 +144,38 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         Control period [s].
     measure : callable, optional
         ``measure(x, k) -> x_measured``: what the controllers see of the state ``x`` of
-        period ``k`` (e.g. sensor noise); default the exact state.
+        period ``k`` (e.g. sensor noise); default the exact state. An object that also has
+        ``noise(rows, nx) -> ndarray`` (additive noise, one row per period, the values
+        ``measure`` adds) runs compiled.
     delay_periods : int
         The controllers answer state k from the measurement of state k - delay (held at
         state 0 at the start): a measurement delay of that many periods.
+    engine : {'auto', 'compiled', 'reference'}
+        'compiled': the whole loop in one compiled call
+        (:func:`flex_bringup.compiled_chain.run_compiled`: plant, chain, the lockstep rules
+        of PlantLoop, every row recorded into arrays); 'reference': this module's Python
+        loop through :class:`PlantLoop` and :class:`ControlChain` (the reference the tests
+        hold the compiled loop to); 'auto' (default): compiled when it covers the stack
+        (numba works, known controllers, a measurement with a noise array), else the
+        reference. ``meta['engine']`` says which ran.
 
     Returns
     -------
     Samples
     """
+    check_choice("engine", engine, ENGINES)
+    if engine != "reference":
+        from .compiled_chain import NotCompilable, compilable, run_compiled
+
+        why = compilable(stack, measure)
+        if not why:
+            try:
+                return run_compiled(stack, duration, dt, measure=measure,
+                                    delay_periods=delay_periods)
+            except NotCompilable as exc:
+                why = str(exc)
+        if engine == "compiled":
+            raise ValueError(f"engine: 'compiled' does not cover this run ({why})")
     sim, model = stack.sim, stack.sim.model
     sim.reset()
     stack.slow.reset()
@@ -208,7 +235,7 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         rows, model.m, model=model, outcome=s["outcome"] if loop.ended else "stopped",
         cause=s["cause"], t_event_s=s["t_event_s"],
         meta={"source": "offline", "controller": stack.controller, "gains": stack.gains,
-              "feedback": stack.feedback, "wall_s": wall,
+              "feedback": stack.feedback, "wall_s": wall, "engine": "reference",
               "rtf": n_rows * dt / wall if wall > 0 else math.nan})
 
 

@@ -22,7 +22,7 @@ try:
 except ImportError:  # numba missing: the controllers use the numpy path of core
     njit = None
 
-__all__ = ["AVAILABLE", "fast_step"]
+__all__ = ["AVAILABLE", "fast_step", "fast_step_kernel"]
 
 
 def _fast_step(M, h, J, ks, Kw_inv, theta2, u_bar, q, m, delta, q_dot, delta_dot, grid, K,
@@ -107,6 +107,10 @@ else:  # pragma: no cover - numba is a pinned dependency
     _compiled = None
 
 AVAILABLE = _compiled is not None
+
+#: The compiled kernel itself (a numba dispatcher): the controllers call it through
+#: :func:`fast_step`, the compiled control chain of flex_bringup from compiled code.
+fast_step_kernel = _compiled
 
 
 def fast_step(M, h, J, ks, Kw_inv, theta2, u_bar, q, m, delta, q_dot, delta_dot, grid, K, L,

@@ -305,3 +305,39 @@ def test_config_errors_name_the_field():
         LoopConfig(mode="fast")
     with pytest.raises(ValueError, match="torque_max"):
         LoopConfig(torque_max=0.0)
+
+
+# ------------------------------------------------------------------ compiled rules
+def test_compiled_rules_give_the_reference_verdicts():
+    """The compiled offline loop's limit and envelope kernels against PlantLoop.limit and
+    Envelope (the reference), over random values around every bound, NaN and inf."""
+    from flex_plant_sim import loop_kernels as lk
+
+    if not lk.AVAILABLE:
+        pytest.skip("numba not available")
+    p = ArmParams()
+    env = Envelope.from_params(p)
+    loop = PlantLoop(Simulator(ArmModel(p)), LoopConfig(torque_max=2.0, torque_rate_max=50.0,
+                                                        envelope=env), None)
+    rng = np.random.default_rng(5)
+    out = np.empty(2)
+    specials = [0.0, 2.0, -2.0, 2.0 + 1e-15, math.nan, math.inf, -math.inf]
+    for _ in range(3000):
+        u = rng.choice([rng.uniform(-3, 3), *specials], 2).astype(float)
+        prev = rng.uniform(-2, 2, 2)
+        if np.isfinite(u).all():
+            loop.u_applied = prev.copy()
+            want = loop.limit(u)
+            slewed = lk.limit_into(u, prev, 2.0, 50.0 * loop.dt, out)
+            assert out.tolist() == want.tolist() and slewed == loop.slewed
+        assert lk.torque_within(u, env.torque) == (env.check_torque(u) == "")
+        assert lk.torque_within(u, math.inf) == bool(np.isfinite(u).all())
+    bounds = np.array([env.theta, env.speed, env.deflection, env.tip_deflection])
+    for m in (1, 2, 3):
+        n = 8 + 4 * m
+        for _ in range(2000):
+            x = rng.normal(0.0, 0.05, n)
+            i = rng.integers(n)
+            x[i] = rng.choice([rng.uniform(-12, 12), math.nan, math.inf, 0.1, -0.1])
+            v = rng.choice([0.0, 0.05, 0.1, 0.1000001, math.nan, -math.inf], 2).astype(float)
+            assert lk.state_within(x, m, v, bounds) == (env.check_state(x, m, v) == ""), (x, v)

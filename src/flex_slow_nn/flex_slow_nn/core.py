@@ -482,10 +482,17 @@ class NNController:
         return self._e_f.copy()
 
     def _squares(self):
-        """(||W||_F², ||V||_F²) of the current weights, computed once per step."""
+        """(||W||_F², ||V||_F²) of the current weights, computed once per step (by the
+        kernel's sums when compiled: the compiled chain's norms are the same floats)."""
         if self._sq is None or self._sq[0] is not self._W or self._sq[1] is not self._V:
-            w, v = self._W.ravel(), self._V.ravel()
-            self._sq = (self._W, self._V, float(w @ w), float(v @ v))
+            if self._kernel is not None:
+                from .kernels import sq_norms_kernel
+
+                w2, v2 = sq_norms_kernel(self._W, self._V)
+            else:
+                w, v = self._W.ravel(), self._V.ravel()
+                w2, v2 = float(w @ w), float(v @ v)
+            self._sq = (self._W, self._V, float(w2), float(v2))
         return self._sq[2], self._sq[3]
 
     @property
@@ -607,8 +614,13 @@ class ComputedTorqueController:
         ``slow_bias(theta, theta_dot) -> (2,)`` (f1 [N m]), e.g.
         ``flex_plant_sim.singular.SingularPerturbation``.
     omega_n : float, optional
-        Natural frequency of the error dynamics [rad/s], finite and > 0. The default
-        4.0 rad/s is PROVISIONAL (to be fixed with the fast design and the scenario).
+        Natural frequency of the error dynamics [rad/s], finite and > 0 (the SCLC set's
+        value is ``flex_slow_nn.factory.SCLC_OMEGA_N``).
+    compiled : bool or None
+        When the slow model also provides ``slow_terms(theta, theta_dot) -> (Ms, f1)`` (one
+        call for both, e.g. from the compiled plant), compute the torque in the kernel
+        :func:`flex_slow_nn.kernels.ct_torque` (None: when numba works), the one the
+        compiled control chain calls; False: the numpy expression below (the reference).
 
     Raises
     ------
@@ -618,12 +630,19 @@ class ComputedTorqueController:
         If ``omega_n`` is not finite and > 0.
     """
 
-    def __init__(self, slow_model, omega_n=4.0):
+    def __init__(self, slow_model, omega_n=4.0, compiled: bool | None = None):
+        from . import kernels
+
         for method in ("slow_mass", "slow_bias"):
             if not callable(getattr(slow_model, method, None)):
                 raise TypeError(f"slow_model must provide a callable .{method}()")
         self._model = slow_model
         self._omega_n = _check(omega_n, "omega_n", positive=True)
+        if compiled and not kernels.AVAILABLE:
+            raise RuntimeError("compiled=True needs numba (pip install numba)")
+        terms = getattr(slow_model, "slow_terms", None)
+        use = (kernels.AVAILABLE if compiled is None else bool(compiled)) and callable(terms)
+        self._kernel = kernels.ct_torque_kernel if use else None
 
     @property
     def omega_n(self) -> float:
@@ -669,6 +688,15 @@ class ComputedTorqueController:
         theta, theta_dot, pos, vel, acc = _read_inputs(state, reference)
         e = pos - theta
         e_dot = vel - theta_dot
+        if self._kernel is not None:
+            Ms, f1 = self._model.slow_terms(theta, theta_dot)
+            u = self._kernel(Ms, f1, acc, e, e_dot, self.K_p, self.K_v)
+            if not (math.isfinite(u[0]) and math.isfinite(u[1])):
+                _fast_check(Ms, "slow_model.slow_terms(theta, theta_dot)[0]",
+                            (N_JOINTS, N_JOINTS))
+                _fast_check(f1, "slow_model.slow_terms(theta, theta_dot)[1]", (N_JOINTS,))
+                raise ValueError(f"u_bar: not finite ({u.tolist()})")
+            return u
         mass = _fast_check(self._model.slow_mass(theta), "slow_model.slow_mass(theta)",
                            (N_JOINTS, N_JOINTS))
         bias = _fast_check(self._model.slow_bias(theta, theta_dot),

@@ -103,6 +103,12 @@ class _SlowModel:
             return self._sp.slow_bias(theta, theta_dot)
         return self._mb(theta, theta_dot)[1][:2].copy()
 
+    @property
+    def slow_terms(self):
+        """``slow_terms(theta, theta_dot) -> (M11(θ, 0) + J, f1(θ, θ̇))`` in one compiled call
+        (:func:`flex_plant_sim.compiled.slow_terms`), or None without the compiled plant."""
+        return None if self._arm is None else self._arm.slow_terms
+
 
 def make_slow_controller(kind: str, gains: str, params: ArmParams, **options):
     """Build the slow controller: 'nn' (SNHC), 'computed_torque' (SCLC) or 'pd' (the NN's

@@ -17,7 +17,8 @@ try:
 except ImportError:  # numba missing: the controller uses the numpy path of core
     njit = None
 
-__all__ = ["AVAILABLE", "nn_step"]
+__all__ = ["AVAILABLE", "ct_torque_kernel", "nn_step", "nn_step_kernel",
+           "sq_norms_kernel"]
 
 
 def _rate_into(W, V, x, ef0, ef1, F, G, kappa, Wd, Vd):
@@ -79,13 +80,59 @@ def _step(W, V, x_prev, ef_prev, has_prev, x, ef, dt, F, G, kappa, K_D, K_z, Z_M
     return Wn, Vn, u, f, z
 
 
+def _sq_norms(W, V):
+    """(‖Ŵ‖_F², ‖V̂‖_F²): sums of squares in row-major order."""
+    w2 = 0.0
+    for v in W.ravel():
+        w2 += v * v
+    v2 = 0.0
+    for v in V.ravel():
+        v2 += v * v
+    return w2, v2
+
+
+def _ct_torque(Ms, f1, acc, e, e_dot, K_p, K_v):
+    """Computed torque ū = Ms (θ̈d + K_v ė + K_p e) + f1 (see :func:`ct_torque`)."""
+    a0 = acc[0] + K_v * e_dot[0] + K_p * e[0]
+    a1 = acc[1] + K_v * e_dot[1] + K_p * e[1]
+    u = np.empty(2)
+    u[0] = Ms[0, 0] * a0 + Ms[0, 1] * a1 + f1[0]
+    u[1] = Ms[1, 0] * a0 + Ms[1, 1] * a1 + f1[1]
+    return u
+
+
 if njit is not None:
     _rate_into = njit(cache=True, nogil=True, error_model="numpy")(_rate_into)
     _step_compiled = njit(cache=True, nogil=True, error_model="numpy")(_step)
+    _ct_compiled = njit(cache=True, nogil=True, error_model="numpy")(_ct_torque)
+    _sq_compiled = njit(cache=True, nogil=True, error_model="numpy")(_sq_norms)
 else:  # pragma: no cover - numba is a pinned dependency
-    _step_compiled = None
+    _step_compiled = _ct_compiled = _sq_compiled = None
 
 AVAILABLE = _step_compiled is not None
+
+#: The compiled kernels themselves (numba dispatchers): the controllers below call them from
+#: Python, and the compiled control chain of flex_bringup calls them from compiled code.
+nn_step_kernel = _step_compiled
+ct_torque_kernel = _ct_compiled
+sq_norms_kernel = _sq_compiled
+
+
+def ct_torque(Ms, f1, acc, e, e_dot, K_p, K_v):
+    """Computed torque on the slow model, ū = Ms (θ̈d + K_v ė + K_p e) + f1 [N m].
+
+    Parameters
+    ----------
+    Ms : ndarray (2, 2)
+        Slow inertia M11(θ, 0) + J [kg m²].
+    f1 : ndarray (2,)
+        Slow bias f1(θ, θ̇) [N m].
+    acc, e, e_dot : ndarray (2,)
+        θ̈d [rad/s²], e = θd − θ [rad], ė [rad/s].
+    K_p, K_v : float
+        ω_n² [1/s²] and 2 ω_n [1/s].
+    """
+    return _ct_compiled(Ms, f1, acc, e, e_dot, float(K_p), float(K_v))
 
 
 def nn_step(W, V, x_prev, ef_prev, has_prev, x, ef, dt, F, G, kappa, K_D, K_z, Z_M):

@@ -532,3 +532,35 @@ def test_compiled_step_rejects_an_overflowing_update_and_keeps_the_state():
             _drive(ctrl, 1e-3, 1e-3, scale=100.0)
         np.testing.assert_array_equal(ctrl.W, W)
         np.testing.assert_array_equal(ctrl.V, V)
+
+
+def test_computed_torque_kernel_equals_the_numpy_expression():
+    """SCLC's compiled path (slow_terms of the compiled plant + the ct kernel, what every
+    deployment runs) against the numpy expression on the same slow model, to rounding."""
+    from flex_plant_sim.params import ArmParams
+    from flex_slow_nn.factory import _SlowModel
+
+    model = _SlowModel(ArmParams())
+    if model.slow_terms is None:
+        pytest.skip("numba not available")
+    fast = ComputedTorqueController(model, omega_n=4.0)
+    ref = ComputedTorqueController(model, omega_n=4.0, compiled=False)
+    assert fast._kernel is not None and ref._kernel is None
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        th, thd = rng.uniform(-3, 3, 2), rng.uniform(-2, 2, 2)
+        r = NS(pos=rng.uniform(-3, 3, 2), vel=rng.uniform(-1, 1, 2), acc=rng.uniform(-1, 1, 2))
+        s = NS(theta=th, theta_dot=thd)
+        np.testing.assert_allclose(fast.step(s, r, 1e-3), ref.step(s, r, 1e-3), rtol=1e-13,
+                                   atol=1e-15)
+
+
+def test_compiled_norms_equal_numpy():
+    c = NNController(seed=4)
+    ref = NNController(seed=4, compiled=False)
+    rng = np.random.default_rng(0)
+    W, V = rng.standard_normal(c._W.shape), rng.standard_normal(c._V.shape)
+    c._W, c._V, ref._W, ref._V = W, V, W.copy(), V.copy()
+    assert c.z_norm == pytest.approx(ref.z_norm, rel=1e-15)
+    assert c.w_norm == pytest.approx(np.linalg.norm(W), rel=1e-15)
+    assert c.v_norm == pytest.approx(np.linalg.norm(V), rel=1e-15)

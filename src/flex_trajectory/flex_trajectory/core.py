@@ -124,6 +124,12 @@ class QuinticTrajectory:
     duration : float
         Motion time t_d [s], finite and > 0.
 
+    compiled : bool or None, keyword-only
+        Sample with the numba kernel :func:`flex_trajectory.kernels.quintic_into` (None:
+        when numba works), the one the compiled control chain calls, so that every
+        deployment samples the same floats; False: the numpy expressions of this module
+        (the reference the tests hold the kernel to).
+
     Raises
     ------
     ValueError
@@ -137,16 +143,29 @@ class QuinticTrajectory:
     [0.5, 1.0]
     """
 
-    def __init__(self, theta0, thetaf, duration):
+    def __init__(self, theta0, thetaf, duration, *, compiled: bool | None = None):
         self._theta0 = _check(theta0, "theta0")
         self._thetaf = _check(thetaf, "thetaf", shape=self._theta0.shape)
         self._duration = _check(duration, "duration", shape=(), positive=True)
         self._delta = self._thetaf - self._theta0
+        from . import kernels
+
+        if compiled and not kernels.AVAILABLE:
+            raise RuntimeError("compiled=True needs numba (pip install numba)")
+        use = kernels.AVAILABLE if compiled is None else bool(compiled)
+        self._kernel = kernels.quintic_into if use else None
 
     @classmethod
-    def paper_scenario(cls) -> QuinticTrajectory:
+    def paper_scenario(cls, *, compiled: bool | None = None) -> QuinticTrajectory:
         """Return the paper's scenario: [0, 0] -> [pi/2, pi/6] rad in t_d = 4 s."""
-        return cls([0.0, 0.0], [np.pi / 2.0, np.pi / 6.0], 4.0)
+        return cls([0.0, 0.0], [np.pi / 2.0, np.pi / 6.0], 4.0, compiled=compiled)
+
+    def program(self) -> np.ndarray:
+        """This trajectory as a program of :mod:`flex_trajectory.kernels` (kind 0)."""
+        from .kernels import PROGRAM_QUINTIC
+
+        return np.concatenate(([PROGRAM_QUINTIC, self._theta0.size, self._duration],
+                               self._theta0, self._delta))
 
     @property
     def theta0(self) -> np.ndarray:
@@ -183,6 +202,10 @@ class QuinticTrajectory:
         """
         if type(t) is not float or not math.isfinite(t):  # noqa: E721 - the fast path
             t = _check(t, "t", shape=())
+        if self._kernel is not None:
+            out = np.empty((3, self._theta0.size))
+            self._kernel(self._theta0, self._delta, self._duration, t, out)
+            return Reference._trusted(t, out[0], out[1], out[2])
         td = self._duration
         delta = self._delta
         if t <= 0.0:

@@ -177,3 +177,48 @@ def test_reference_validation():
         Reference(0.0, [0.0, 0.0], [0.0, 0.0], [np.nan, 0.0])
     with pytest.raises(ValueError, match=r"^t\b"):
         Reference(np.nan, [0.0, 0.0], [0.0, 0.0], [0.0, 0.0])
+
+
+# --------------------------------------------------------------------------- compiled
+def test_the_kernel_equals_the_numpy_expressions():
+    """The numba quintic (what every deployment samples) against this module's numpy
+    expressions: equal to rounding (numba's s**3 is not CPython's pow, last bits differ)."""
+    from flex_trajectory.kernels import AVAILABLE
+
+    if not AVAILABLE:
+        pytest.skip("numba not available")
+    a = QuinticTrajectory([0.3, -1.0], [1.9, 0.5], 2.5)
+    b = QuinticTrajectory([0.3, -1.0], [1.9, 0.5], 2.5, compiled=False)
+    diff = 0.0
+    for t in np.concatenate([np.linspace(-1.0, 3.5, 4001), [0.0, 2.5, 1e-12, 2.5 - 1e-12]]):
+        x, y = a.sample(float(t)), b.sample(float(t))
+        for f in ("pos", "vel", "acc"):
+            np.testing.assert_allclose(getattr(x, f), getattr(y, f), rtol=1e-14, atol=1e-15)
+            diff = max(diff, float(np.abs(getattr(x, f) - getattr(y, f)).max()))
+    assert diff < 1e-14
+    assert a.sample(2.5).vel.tolist() == [0.0, 0.0]  # held exactly at the goal
+
+
+def test_programs_sample_like_the_objects():
+    from flex_trajectory.kernels import AVAILABLE, sample_program, table_program
+
+    if not AVAILABLE:
+        pytest.skip("numba not available")
+    traj = QuinticTrajectory.paper_scenario()
+    prog = traj.program()
+    out = np.empty((3, 2))
+    ts = [k * 1e-3 for k in range(0, 6000, 37)]
+    for k, t in enumerate(ts):
+        assert sample_program(prog, k, t, out)
+        ref = traj.sample(t)
+        assert out[0].tolist() == ref.pos.tolist() and out[2].tolist() == ref.acc.tolist()
+    samples = [traj.sample(t) for t in ts]
+    table = table_program([s.pos for s in samples], [s.vel for s in samples],
+                          [s.acc for s in samples])
+    for k in range(len(ts)):
+        assert sample_program(table, k, -1.0, out)  # a table is read by row, not by time
+        assert out[1].tolist() == samples[k].vel.tolist()
+    assert not sample_program(table, len(ts), 0.0, out)  # no such row
+    assert not sample_program(np.array([9.0, 2.0]), 0, 0.0, out)  # no such kind
+    with pytest.raises(ValueError, match="pos, vel, acc"):
+        table_program(np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((2, 2)))

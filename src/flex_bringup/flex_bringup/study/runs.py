@@ -25,21 +25,39 @@ __all__ = ["run_case"]
 # ==========================================================================================
 # one run (a process-pool worker; never raises)
 # ==========================================================================================
-def _noise_measure(spec: dict, modes: int):
-    """measure(x, k) adding white noise: σ per state group (rad, rad/s, modal units)."""
-    from flex_plant_sim.types import state_slices
+class NoiseMeasure:
+    """What the controllers see of a state: the state plus white noise of σ per state group
+    (rad, rad/s, modal units), one draw per period from a seeded generator.
 
-    rng = np.random.default_rng(int(spec.get("seed", 0)))
-    sl = state_slices(modes)
-    sigma = np.zeros(8 + 4 * modes)
-    for group, key in (("theta", "angle"), ("alpha", "angle"), ("theta_dot", "rate"),
-                       ("alpha_dot", "rate"), ("q", "modal"), ("q_dot", "modal_rate")):
-        sigma[sl[group]] = float(spec.get(key, 0.0))
+    ``measure(x, k)`` adds the next draw (the reference loop calls it once per period, in
+    order); :meth:`noise` gives the same draws at once (the compiled loop adds row k to the
+    state of period k): ``Generator.standard_normal`` fills a (rows, nx) array with the very
+    numbers that rows successive calls of size nx return.
+    """
 
-    def measure(x, k):
-        return x + sigma * rng.standard_normal(x.shape)
+    def __init__(self, spec: dict, modes: int):
+        from flex_plant_sim.types import state_slices
 
-    return measure
+        self.seed = int(spec.get("seed", 0))
+        self._rng = np.random.default_rng(self.seed)
+        sl = state_slices(modes)
+        self.sigma = np.zeros(8 + 4 * modes)
+        for group, key in (("theta", "angle"), ("alpha", "angle"), ("theta_dot", "rate"),
+                           ("alpha_dot", "rate"), ("q", "modal"), ("q_dot", "modal_rate")):
+            self.sigma[sl[group]] = float(spec.get(key, 0.0))
+
+    def __call__(self, x, k):
+        return x + self.sigma * self._rng.standard_normal(x.shape)
+
+    def noise(self, rows: int, nx: int) -> np.ndarray:
+        """The additive noise of periods 0..rows-1, shape (rows, nx) (a fresh generator)."""
+        rng = np.random.default_rng(self.seed)
+        return self.sigma * rng.standard_normal((rows, nx))
+
+
+def _noise_measure(spec: dict, modes: int) -> NoiseMeasure:
+    """The measurement of a noise scenario (see :class:`NoiseMeasure`)."""
+    return NoiseMeasure(spec, modes)
 
 
 def _downsample(samples, every: int, fields):

@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 
+from flex_trajectory.kernels import AVAILABLE, PROGRAM_REPEATED, quintic_into, quintic_program
+
 from ..metrics import T_D
 
 __all__ = ["QuinticReference", "RepeatedTrajectory"]
@@ -30,19 +32,29 @@ def _quintic(s):
 
 class QuinticReference:
     """The paper's quintic θ0 → θf in t_d (as :class:`flex_trajectory.core.
-    QuinticTrajectory`, same numbers; a lighter sample object for long runs)."""
+    QuinticTrajectory`, same numbers: the same kernel when numba works; a lighter sample
+    object for long runs)."""
 
     def __init__(self, theta0=(0.0, 0.0), thetaf=(math.pi / 2, math.pi / 6), t_d=T_D):
         self.theta0 = np.asarray(theta0, float)
         self.thetaf = np.asarray(thetaf, float)
         self.t_d = float(t_d)
+        self._delta = self.thetaf - self.theta0
+
+    def program(self) -> np.ndarray:
+        """This reference as a program of :mod:`flex_trajectory.kernels` (kind 0)."""
+        return quintic_program(self.theta0, self.thetaf, self.t_d)
 
     def sample(self, t) -> _Ref:
         """Reference at ``t`` [s] (held at θf after t_d)."""
         t = float(t)
+        if AVAILABLE:
+            out = np.empty((3, self.theta0.size))
+            quintic_into(self.theta0, self._delta, self.t_d, t, out)
+            return _Ref(t, out[0], out[1], out[2])
         s = min(max(t / self.t_d, 0.0), 1.0)
         b, db, ddb = _quintic(s)
-        d = self.thetaf - self.theta0
+        d = self._delta
         return _Ref(t, self.theta0 + b * d, (db / self.t_d) * d, (ddb / self.t_d**2) * d)
 
 
@@ -64,6 +76,13 @@ class RepeatedTrajectory:
     def duration(self) -> float:
         """Length of all trials [s]."""
         return self.n_trials * self.period
+
+    def program(self) -> np.ndarray:
+        """These trials as a program of :mod:`flex_trajectory.kernels` (kind 1)."""
+        go, back = self.go, self.back
+        return np.concatenate(([PROGRAM_REPEATED, go.theta0.size, self.n_trials,
+                                self.t_move, self.t_hold], go.theta0, go.thetaf, go._delta,
+                               back._delta))
 
     def trial_windows(self):
         """[(t_start, t_end)] of each trial [s]."""
