@@ -6,8 +6,8 @@
 #   3. the six ament_python packages under src/ installed *editable* into .venv,
 #   4. `colcon build` of src/ into build/ install/ log/ (proves colcon accepts the workspace),
 #   5. a smoke import of rclpy, flex_plant_sim and the flexarm CLI,
-#   6. the numba caches of the plant, NN and fast-controller kernels warmed (fails set-up if numba cannot
-#      compile).
+#   6. the numba caches of the plant, NN, fast-controller and trajectory kernels and of the compiled
+#      chain and offline loop (flex_bringup.chain_kernels) warmed (fails set-up if numba cannot compile).
 #
 # Where the console scripts go (checked by experiment with pip 26.3, setuptools 79.0.1 and
 # colcon-core 0.21.3):
@@ -113,7 +113,13 @@ z = np.zeros(2)
 for _ in range(2):
     nn.step(S(theta=z, theta_dot=z), S(pos=z + 0.1, vel=z, acc=z), 1e-3)
 FastLQRController(compiled=True).step(s.state, z + 0.1, 1e-3)
-print(f"{c.__file__}, {k.__file__}, {fk.__file__} (numba {c.numba_version()}, {time.perf_counter() - t0:.1f} s)")'
+from flex_bringup.closed_loop import build_stack, run_offline
+from flex_bringup.compiled_chain import CompiledChain
+st = build_stack("sclc", "tuned")
+assert run_offline(st, 0.01, engine="compiled").outcome == "finished"
+CompiledChain(lambda: st.trajectory, st.slow, st.fast, st.summer, 2, 1e-3, 1000000,
+              st.envelope).answer(0, st.sim.x)
+print(f"{c.__file__}, {k.__file__}, {fk.__file__} + the compiled chain (numba {c.numba_version()}, {time.perf_counter() - t0:.1f} s)")'
 installed=""
 for d in "$ROOT"/install/*/lib/python*/site-packages; do installed="$d${installed:+:$installed}"; done
 for where in source install; do

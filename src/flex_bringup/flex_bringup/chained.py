@@ -2,18 +2,29 @@
 
 The five node classes are built with ``chained=True``: they keep their parameters,
 diagnostics and publishers but create no control-path subscriptions. One loop thread runs,
-per period, plant → reference → slow → fast → sum in memory through the nodes' own ``step``
-methods (:class:`flex_bringup.chain.ControlChain`), so the command answering state k is
-applied over period k, as in lockstep. The loop only queues what was computed; the executor
-thread packs and publishes it (joint_states, reference, slow_torque, fast_torque,
-torque_cmd, /clock, tips, diagnostics) from outside the critical path, in the manner of
-realtime_tools' RealtimePublisher:
+per period, plant → reference → slow → fast → sum: the plant through its
+:class:`~flex_plant_sim.loop.PlantLoop`, the chain in ONE compiled call
+(:class:`flex_bringup.compiled_chain.CompiledChain`, the kernels the nodes' own ``step``
+methods run; the Python :class:`~flex_bringup.chain.ControlChain` over those methods when
+numba is missing), so the command answering state k is applied over period k, as in
+lockstep. The loop only queues what it computed: one *record* per period (the states, the
+reference, ū, u_f, u).
 
-* realtime: the queue is bounded (:data:`REALTIME_QUEUE_PERIODS`); when the publisher side
-  falls behind, the oldest unsent period is dropped and counted (``publish_dropped``),
-  never waited for;
-* lockstep: nothing is dropped; the loop waits while the queue is full (back-pressure), so
-  the recording is complete and the run goes as fast as publishing allows.
+The records are the single source of two sinks, both on the executor thread:
+
+* **the bag** (when the stack records: a :class:`~flex_msgs_util.recorder_node.
+  RecorderNode` in this process, as rosbag2's recorder composed with the nodes it
+  records): every message of every record, the five control topics and ``/clock``,
+  ``tip``, ``link1_tip``, ``arm_markers`` at their rates, written in the recorder's layout
+  with sim-time log times (:meth:`RecorderNode.write_injected`); never dropped. The
+  recorder records the rest of the graph (diagnostics) as usual;
+* **DDS**: the control topics at the plant's ``publish_rate`` (as joint_state_broadcaster
+  beside a 1 kHz controller manager; 0 = every period in lockstep and
+  :data:`REALTIME_PUBLISH_RATE` in realtime), the monitoring topics at their own rates. In
+  realtime a publisher side more than :data:`REALTIME_BACKLOG` periods behind the loop
+  sends nothing for the periods it catches up on (counted as ``publish_dropped``,
+  realtime_tools' RealtimePublisher drops rather than blocks); in lockstep nothing is
+  dropped and the loop waits while :data:`QUEUE_PERIODS` periods are unsent.
 
 The loop thread can run under SCHED_FIFO and be pinned to a CPU (``rt_priority``, ``cpu``
 parameters of the plant), with ``sys.setswitchinterval`` lowered so that the GIL passes
@@ -23,29 +34,69 @@ between the loop and the publisher within ~0.1 ms.
 from __future__ import annotations
 
 import collections
+import json
 import sys
 import threading
 import time
 
 import rclpy
 
+from flex_msgs_util.bag.cdr import serialize
+from flex_msgs_util.msgs import get_message_class
+from flex_msgs_util.names import NODES, RECORDER
 from flex_msgs_util.node import apply_realtime, make_executor, one_line
 from flex_msgs_util.stats import DurationStats
 
 from .chain import ChainFault, ControlChain
 from .stack import build_nodes, process_main
 
-__all__ = ["ChainedStack", "main", "run_chained"]
+__all__ = ["REALTIME_PUBLISH_RATE", "ChainedStack", "main", "run_chained"]
 
 #: Periods the publisher side may lag behind the loop in lockstep (then the loop waits).
 QUEUE_PERIODS = 2000
-#: ... and in realtime (then the oldest unsent period is dropped: publishing must never
-#: take more of the GIL than the loop leaves over).
-REALTIME_QUEUE_PERIODS = 100
+#: ... and in realtime before it stops publishing the periods it is behind on (the bag
+#: still gets them): publishing must never take more of the GIL than the loop leaves over.
+REALTIME_BACKLOG = 100
+#: Records the realtime loop may queue unwritten before it drops them (a writer that
+#: cannot keep up: 60 s at 1 kHz; the summary then says the bag is incomplete).
+RECORDS_MAX = 60_000
+#: Default DDS rate of the control topics in realtime [Hz] (``publish_rate`` 0): the
+#: highest rate measured to leave the 1 kHz loop on time on the 2-core machine (README,
+#: "Performance").
+REALTIME_PUBLISH_RATE = 100.0
 #: Period of the publisher side's drain timer [s].
 DRAIN_PERIOD_S = 0.001
 #: Spin-wait this long before each deadline instead of sleeping (wake-up precision) [ns].
 SPIN_NS = 150_000
+#: Write the chain's controller states back into the node objects every this many periods
+#: (their diagnostics read z_norm, γ, ... from them).
+SYNC_PERIODS = 50
+#: The plant's topics the publisher side sends with the control topics (the rest: monitor).
+_CONTROL = {"state_pub"}
+
+
+class _Tap:
+    """A node's publisher as the chained publisher side sees it: every message goes into
+    the bag (when the stack records in this process), and to DDS when the publisher side
+    says so (:attr:`ChainedStack.send`)."""
+
+    __slots__ = ("pub", "topic", "stack", "control")
+
+    def __init__(self, pub, stack, control: bool):
+        self.pub, self.stack, self.control = pub, stack, control
+        self.topic = pub.topic_name
+
+    def publish(self, msg):
+        st = self.stack
+        if st.recorder is not None:
+            data = msg if isinstance(msg, bytes | bytearray | memoryview) else serialize(msg)
+            if st.recorder.write_injected(self.topic, data, st.stamp):
+                st.records += 1
+        if st.send[self.control]:
+            self.pub.publish(msg)
+
+    def __getattr__(self, name):  # everything else (counts, QoS, topic) is the publisher's
+        return getattr(self.pub, name)
 
 
 class ChainedStack:
@@ -54,7 +105,8 @@ class ChainedStack:
     Parameters
     ----------
     nodes : dict
-        From :func:`flex_bringup.stack.build_nodes` with ``chained=True``.
+        From :func:`flex_bringup.stack.build_nodes` with ``chained=True`` (a recorder among
+        them records in this process, from the records).
     """
 
     def __init__(self, nodes: dict):
@@ -62,41 +114,124 @@ class ChainedStack:
         self.plant = plant = nodes["plant"]
         traj, slow = nodes["trajectory"], nodes["slow_controller"]
         fast, summer = nodes["fast_controller"], nodes["torque_summer"]
-        self.chain = ControlChain(
-            lambda stamp, _t: traj.step(stamp), slow.step, fast.step, summer.step,
-            plant.model.m, plant.control_period, plant.period_ns,
-            plant.loop.cfg.envelope)
+        self.recorder = nodes.get(RECORDER)
+        self.compiled = False
+        try:
+            from .compiled_chain import CompiledChain
+
+            self.chain = CompiledChain(lambda: traj.trajectory, slow.controller,
+                                       fast.controller, summer.summer, plant.model.m,
+                                       plant.control_period, plant.period_ns,
+                                       plant.loop.cfg.envelope, feedback=slow.feedback)
+            self.compiled = True
+        except (ImportError, ValueError) as exc:  # no numba, a controller it does not cover
+            plant.get_logger().warning(f"chained: the Python chain runs ({one_line(exc)})")
+            self.chain = ControlChain(
+                lambda stamp, _t: traj.step(stamp), slow.step, fast.step, summer.step,
+                plant.model.m, plant.control_period, plant.period_ns,
+                plant.loop.cfg.envelope)
+        rate = float(plant.p("publish_rate"))
+        if rate <= 0:
+            rate = 0.0 if plant.lockstep else REALTIME_PUBLISH_RATE
+        loop_rate = 1.0 / plant.control_period
+        self.publish_rate = min(rate, loop_rate) if rate else loop_rate
+        self.publish_every = max(1, int(round(loop_rate / self.publish_rate)))
         # One item per period, in order: (the states published, the answer or None).
         self.periods = collections.deque()
-        self.dropped = 0
-        self.loop_work = DurationStats()  # the loop's work per period [ns]
+        self.dropped = 0  # periods not published (realtime, behind)
+        self.records_dropped = 0  # periods never written (realtime, the writer behind)
+        self.records = 0  # messages written into the bag
+        self.published = 0  # periods whose control topics went to DDS
+        self.stamp = 0  # stamp of the record being sent [ns]
+        self.send = [False, False]  # [monitor, control] topics go to DDS now
+        self.loop_work = DurationStats()  # the loop's work per period (wall) [ns]
+        self.chain_work = DurationStats()  # the chain's CPU per period (thread time) [ns]
         self._stop = threading.Event()
+        self._tap(nodes)
         # The EventsExecutor of rclpy 7.1.6 has no guard conditions: a 1 ms steady timer on
         # the executor thread drains the queue instead.
         self._drain_timer = plant.create_timer(DRAIN_PERIOD_S, self.drain, clock=plant.steady)
         self._thread = None
         self.error = None
 
+    def _tap(self, nodes):
+        """Put a :class:`_Tap` in front of every publisher the publisher side uses, and
+        register its topic with the in-process recorder."""
+        plant = nodes["plant"]
+        taps = [(plant, n, n in _CONTROL) for n in ("state_pub", "clock_pub", "tip_pub",
+                                                      "tip1_pub", "marker_pub")]
+        taps += [(nodes["trajectory"], "pub", True)]
+        taps += [(nodes[n], "out_pub", True) for n in ("slow_controller", "fast_controller",
+                                                       "torque_summer")]
+        for node, attr, control in taps:
+            pub = getattr(node, attr)
+            if self.recorder is not None:
+                t = pub.msg_type
+                type_name = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"
+                get_message_class(type_name)  # a known type, or MessageError
+                self.recorder.inject(pub.topic_name, type_name, [pub.qos_profile])
+            setattr(node, attr, _Tap(pub, self, control))
+
     # ------------------------------------------------------------------ publisher side
     def drain(self) -> None:
-        """Pack and publish what the loop queued, period by period: the state, then the
+        """Write and send what the loop queued, period by period: the state, then the
         reference, ū, u_f and u answering it (runs on the executor thread)."""
         plant, nodes = self.plant, self.nodes
+        lockstep = plant.lockstep
+        period_ns = plant.period_ns
         # At most what was queued when the call began: the loop keeps adding, and one call
         # must end (the executor thread also serves signals, parameters and diagnostics).
         for _ in range(len(self.periods)):
             states, answer = self.periods.popleft()
+            behind = not lockstep and len(self.periods) > REALTIME_BACKLOG
+            sent = False
             for state in states:
+                self.stamp = state[1]
+                due = not behind and state[0] % self.publish_every == 0
+                self.send[0], self.send[1] = not behind, due
+                sent |= due
                 plant.emit_state(*state)
             if answer is not None:
                 stamp, ref, u_bar, u_f, u = answer
+                self.stamp = stamp
+                due = not behind and (stamp // period_ns) % self.publish_every == 0
+                self.send[0], self.send[1] = not behind, due
+                sent |= due
                 nodes["trajectory"].emit(stamp, ref)
                 for name, value in (("slow_controller", u_bar), ("fast_controller", u_f),
                                     ("torque_summer", u)):
                     nodes[name].out_pub.publish(nodes[name].pack(stamp, value))
+            self.published += int(sent)
+            self.dropped += int(behind)
         if not self.alive:  # the loop ended: the last state(s), never answered
             while plant.outbox:
-                plant.emit_state(*plant.outbox.popleft())
+                state = plant.outbox.popleft()
+                self.stamp = state[1]
+                self.send[0], self.send[1] = True, True
+                plant.emit_state(*state)
+
+    def flush(self) -> None:
+        """Write every queued record into the bag without sending it (a stop: the bag
+        stays complete, DDS gets nothing more; what is not sent is counted as dropped)."""
+        self.dropped += len(self.periods)
+        publish_every, self.publish_every = self.publish_every, 0
+        try:
+            while self.periods or self.plant.outbox:
+                states, answer = (self.periods.popleft() if self.periods
+                                  else ([self.plant.outbox.popleft()], None))
+                self.send[0] = self.send[1] = False
+                for state in states:
+                    self.stamp = state[1]
+                    self.plant.emit_state(*state)
+                if answer is not None:
+                    stamp, ref, u_bar, u_f, u = answer
+                    self.stamp = stamp
+                    self.nodes["trajectory"].emit(stamp, ref)
+                    for name, value in (("slow_controller", u_bar), ("fast_controller", u_f),
+                                        ("torque_summer", u)):
+                        self.nodes[name].out_pub.publish(self.nodes[name].pack(stamp, value))
+        finally:
+            self.publish_every = publish_every
 
     @property
     def answers(self):
@@ -111,22 +246,52 @@ class ChainedStack:
 
     def _queue(self, states, stamp, last):
         self.periods.append((states, None if last is None else (stamp, *last)))
-        lockstep = self.plant.lockstep
-        limit = QUEUE_PERIODS if lockstep else REALTIME_QUEUE_PERIODS
-        while len(self.periods) > limit:
-            if lockstep:  # back-pressure: never drop in lockstep
+        if self.plant.lockstep:
+            while len(self.periods) > QUEUE_PERIODS:  # back-pressure: never drop in lockstep
                 time.sleep(0.0005)
                 if self._stop.is_set():
                     return
-            else:  # realtime: drop the oldest unsent period, never wait (RealtimePublisher)
-                self.periods.popleft()
-                self.dropped += 1
+        elif len(self.periods) > RECORDS_MAX:  # the writer cannot keep up: never block
+            self.periods.popleft()
+            self.records_dropped += 1
 
     # ------------------------------------------------------------------ the loop
+    def _book(self, stamp, last):
+        """What the nodes' own step methods note per answer: last stamp, processed count
+        and (keep_history) the history rows; the chain's states into the objects now and
+        then (their diagnostics)."""
+        nodes = self.nodes
+        for name in NODES[1:]:
+            node = nodes[name]
+            node.last_stamp_ns = stamp
+            node.counts["processed"] += 1
+        if not self.compiled:
+            return  # the nodes' step methods ran (and noted) themselves
+        k = stamp // self.plant.period_ns
+        if k % SYNC_PERIODS == 0:
+            self.chain.sync_back()
+        if nodes["plant"].keep_history:
+            ref, u_bar, u_f, u = last
+            out = self.chain.out
+            fast = nodes["fast_controller"].controller
+            i = int(out[19])
+            gamma = (float(fast._gammas[i]) if i >= 0 and hasattr(fast, "_gammas")
+                     else float("nan"))
+            nodes["trajectory"].history.append({"stamp": stamp, "pos": ref.pos,
+                                                "vel": ref.vel, "acc": ref.acc})
+            nodes["slow_controller"].history.append({
+                "stamp": stamp, "u_bar": u_bar, "z_norm": float(out[14]),
+                "e_f": out[12:14].copy(), "w_norm": float(out[15]),
+                "v_norm": float(out[16]), "f_hat": out[17:19].copy()})
+            nodes["fast_controller"].history.append({"stamp": stamp, "u_f": u_f,
+                                                     "gamma": gamma})
+            nodes["torque_summer"].history.append({"stamp": stamp, "u": u})
+
     def _answer(self, now_ns):
         loop = self.plant.loop
         stamp = loop.stamp_ns
         states = self._take_states()  # the state answered now (and any before it)
+        c0 = time.thread_time_ns()
         try:
             u = self.chain.answer(stamp, loop.sim.x)
         except ChainFault as exc:
@@ -136,7 +301,9 @@ class ChainedStack:
             loop.on_fault(exc.reason, exc.source, now_ns)
             self._queue(states, stamp, None)
             return
+        self.chain_work.add(time.thread_time_ns() - c0)
         last = self.chain.last
+        self._book(stamp, last)
         loop.on_command(stamp, u, now_ns)  # lockstep: steps and publishes the next state
         self._queue(states, stamp, last)
 
@@ -149,7 +316,9 @@ class ChainedStack:
             apply_realtime(plant.p("rt_priority"), plant.p("cpu"), plant.get_logger())
             period = plant.period_ns
             while not loop.running and not loop.ended and not self._stop.is_set():
-                loop.on_graph(plant.missing(), time.monotonic_ns())
+                # An in-process recorder gets the records directly: no graph to wait for.
+                loop.on_graph([] if self.recorder is not None else plant.missing(),
+                              time.monotonic_ns())
                 if not loop.running:
                     time.sleep(0.02)
             if loop.lockstep:
@@ -175,6 +344,9 @@ class ChainedStack:
         except Exception as exc:  # noqa: BLE001 - reported by the owner; the loop must end
             self.error = exc
             loop.stop(time.monotonic_ns(), f"chained loop failed: {one_line(exc)}")
+        finally:
+            if self.compiled:
+                self.chain.sync_back()
 
     def start(self) -> None:
         """Start the loop thread."""
@@ -195,16 +367,27 @@ class ChainedStack:
         """True while the loop thread runs."""
         return self._thread is not None and self._thread.is_alive()
 
+    def stats(self) -> dict:
+        """The publisher side's and the loop's figures (for the run's summary)."""
+        out = {"compiled_chain": self.compiled, "publish_rate_hz": self.publish_rate,
+               "published_periods": self.published, "publish_dropped": self.dropped,
+               "records_written": self.records, "records_dropped": self.records_dropped,
+               "recorded_in_process": self.recorder is not None}
+        if self.chain_work.count:
+            out["chain_us"] = {k: v * 1e3 for k, v in self.chain_work.summary_ms().items()
+                               if k in ("p50", "p99", "max")}
+        if self.loop_work.count:
+            out["loop_work_ms"] = self.loop_work.summary_ms()
+        return out
+
 
 def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,
                 mode: str = "lockstep", params_file=None, record_dir=None, context=None, *,
                 control_period: float = 0.001, executor: str = "events",
                 timeout: float | None = None, extra: dict | None = None):
     """Run the chained deployment in this process and return its Samples (as
-    :func:`flex_bringup.stack.run_in_process`; ``meta`` adds ``publish_dropped`` and the
-    loop's work per period)."""
-    from flex_msgs_util.names import RECORDER
-
+    :func:`flex_bringup.stack.run_in_process`; ``meta`` adds :meth:`ChainedStack.stats`:
+    the publisher side's counts, the chain's CPU per period, the loop's work)."""
     from .config import run_overrides
     from .stack import samples_from_nodes
 
@@ -235,14 +418,11 @@ def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float 
         if stack.error is not None:
             raise stack.error
         meta = {"deployment": "chained", "controller": controller, "gains": gains,
-                "publish_dropped": stack.dropped}
-        if stack.loop_work.count:
-            meta["loop_work_ms"] = stack.loop_work.summary_ms()
+                **stack.stats()}
         if record_dir:
             rec = nodes[RECORDER]
-            end = time.monotonic() + 3.0
-            want = nodes["plant"].loop.counts["published"]
-            while time.monotonic() < end and rec.counts.get("/torque_cmd", 0) < want - 1:
+            end = time.monotonic() + 1.0  # the last diagnostics (the records are written)
+            while time.monotonic() < end and rec.counts.get("/diagnostics", 0) < 1:
                 ex.spin_once(timeout_sec=0.02)
             meta["bag"] = rec.close()
         return samples_from_nodes(nodes, control_period, meta)
@@ -259,19 +439,54 @@ def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float 
             rclpy.try_shutdown(context=context)
 
 
+def _write_stats(plant, stats: dict) -> None:
+    """Add the chained figures to the plant's run statistics file (``summary_file``)."""
+    path = plant.p("summary_file")
+    if not path:
+        return
+    try:
+        with open(path, encoding="utf-8") as fh:
+            summary = json.load(fh)
+    except (OSError, ValueError):
+        summary = {}
+    summary["chained"] = stats
+    with open(path, "w", encoding="utf-8") as fh:
+        json.dump(summary, fh, indent=2, default=str)
+
+
 def _chained(nodes, ex, stop, cleanup) -> int:
+    from flex_msgs_util.bag import BagError
+    from flex_msgs_util.node import EXIT
+
     plant = nodes["plant"]
+    name = plant.p("recorder_node")
+    if name and RECORDER not in nodes:  # record in this process, from the records
+        from flex_msgs_util.recorder_node import RecorderNode
+
+        try:
+            nodes[RECORDER] = RecorderNode(name, context=plant.context)
+        except (BagError, ValueError) as exc:
+            plant.get_logger().error(f"recorder: {one_line(exc)}")
+            return EXIT["config"]
+        ex.add_node(nodes[RECORDER])
     stack = ChainedStack(nodes)
     cleanup.append(stack.stop)
     stack.start()
     while not stop.is_set() and rclpy.ok() and (stack.alive or plant.outbox or stack.answers):
         ex.spin_once(timeout_sec=0.05)
-    if stop.is_set() and not plant.lockstep:  # stop at once: what is unsent is dropped
-        stack.dropped += len(stack.periods)
-        stack.periods.clear()
+    if stop.is_set() and not plant.lockstep:
+        stack.stop()
+        stack.flush()  # the bag gets every record; DDS nothing more
     stack.drain()
+    stats = stack.stats()
     if stack.dropped:
-        plant.get_logger().warning(f"publisher side dropped {stack.dropped} periods")
+        plant.get_logger().warning(f"publisher side: {stack.dropped} periods not sent "
+                                   f"(the bag has them: {stats['records_written']} messages "
+                                   "written)")
+    if stack.records_dropped:
+        plant.get_logger().error(f"{stack.records_dropped} periods not written to the bag "
+                                 "(the writer could not keep up)")
+    _write_stats(plant, stats)
     return int(plant.exit_code)
 
 

@@ -117,9 +117,8 @@ def format_summary(s: dict) -> str:
     if s["outcome"] == "finished" and steps and s["samples"] < steps + 1:
         lost = int(steps) + 1 - s["samples"]
         lines += [f"(the bag holds {s['samples']} of {int(steps) + 1} states: {lost} were not "
-                  "recorded - under load the chained real-time loop drops unsent periods "
-                  "rather than wait, logs/ says how many; the metrics cover the recorded "
-                  "states and may miss a peak)", ""]
+                  "recorded - logs/ says why; the metrics cover the recorded states and may "
+                  "miss a peak)", ""]
     lines += [f"| {'metric':30s} | {'joint 1':>9s} | {'joint 2':>9s} |",
              f"|{'-' * 32}|{'-' * 11}|{'-' * 11}|"]
     for label, key, scale in rows:

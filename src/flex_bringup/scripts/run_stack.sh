@@ -12,7 +12,8 @@
 #   composed  the five nodes in one process on one executor, still over topics;
 #   chained   one real-time loop calling plant -> reference -> slow -> fast -> sum in memory,
 #             every node still publishing its topics (ros2_control style).
-# The recorder is always its own process (bag DIR/bag, sim-time log times).
+# The recorder (bag DIR/bag, sim-time log times) is its own process, except in `chained`:
+# there it runs inside the loop's process and writes every period from the loop's records.
 #
 # Domain: with ROS_DOMAIN_ID set it must hold no node with a stack name (else the run is
 # refused); unset, a free domain is picked (python -m flex_bringup.domain). The domain is
@@ -222,6 +223,13 @@ stop_all() {  # every node but the recorder first, then the recorder
         if [[ "${names[$i]}" == recorder ]]; then rec="${pids[$i]}"; else others+=("${pids[$i]}"); fi
     done
     [[ ${#others[@]} -gt 0 ]] && stop_pids "${others[@]}"
+    if [[ "$deployment" == chained ]] && (( record )); then
+        if grep -q "\[recorder\]: bag .* closed:" "$logs/stack.log" 2>/dev/null; then
+            log "bag finalised: $bag"
+        else
+            log "warning: the recorder did not report a finalised bag (see $logs/stack.log)"
+        fi
+    fi
     if [[ -n "$rec" ]]; then
         sleep 0.3  # the last messages reach the recorder
         stop_pids "$rec"
@@ -262,7 +270,7 @@ log "mode $mode, deployment $deployment, controller $controller, gains $gains, d
 $duration s, executor $executor, out $out"
 
 # ------------------------------------------------------------------ start
-if (( record )); then
+if (( record )) && [[ "$deployment" != chained ]]; then
     start_node recorder flex_msgs_util recorder flex_msgs_util.recorder_node
     wait_ready recorder recorder "recording to"
 fi
@@ -285,9 +293,10 @@ case "$deployment" in
     composed)
         start_node stack flex_bringup composed_stack flex_bringup.stack
         main=stack ;;
-    chained)
+    chained)  # the chained process records itself, from its loop's records
         start_node stack flex_bringup chained_stack flex_bringup.chained
-        main=stack ;;
+        main=stack
+        (( record )) && wait_ready stack recorder "recording to" ;;
 esac
 wait_ready "$main" plant "ready"
 log "all nodes up; the plant starts after its handshake"

@@ -244,3 +244,32 @@ def test_the_kernel_copy_is_renamed_when_any_source_changes(tmp_path):
     assert compiled_chain.source_tag(copies) == tag
     module = compiled_chain.kernels()
     assert module.__name__.endswith(tag) and module.__file__.endswith(f"_{tag}.py")
+
+
+_PROBE = r"""
+import json, time
+t0 = time.perf_counter()
+from flex_bringup.closed_loop import build_stack, run_offline
+from flex_bringup import compiled_chain
+run_offline(build_stack("sclc", "tuned"), 0.01, engine="compiled")
+k = compiled_chain.kernels()
+stats = {f.__name__: (sum(f.stats.cache_hits.values()), sum(f.stats.cache_misses.values()))
+         for f in (k.offline_loop,)}
+print(json.dumps({"stats": stats, "s": time.perf_counter() - t0}))
+"""
+
+
+def test_a_new_process_loads_the_compiled_loop_from_the_cache():
+    """The set-up (or the first run) compiles the loop once; a later process loads it from
+    numba's cache (no compile: a hit, no miss) in about a second instead of ~20 s."""
+    import json
+    import subprocess
+    import sys
+
+    for _ in range(2):  # the first may compile (a fresh checkout without set-up)
+        out = subprocess.run([sys.executable, "-c", _PROBE], capture_output=True, text=True,
+                             check=True, timeout=600)
+        res = json.loads(out.stdout.strip().splitlines()[-1])
+    print(f"second process: {res['s']:.2f} s to the first compiled run")
+    hits, misses = res["stats"]["offline_loop"]
+    assert hits >= 1 and misses == 0

@@ -197,6 +197,7 @@ class RecorderNode(Node):
         self._sim_now = 0  # newest sim time seen [ns]
         self._system_window_ns = int(SYSTEM_TIME_WINDOW_S * 1e9)
         self._stamped = {}  # topic -> its type starts with a stamp
+        self._injected = set()  # topics written from in-process records (inject)
         self._warned = set()
         self._errors = 0
         self._dropped = 0
@@ -294,7 +295,7 @@ class RecorderNode(Node):
             if topic in self._subs:
                 self._check_offers(topic)
                 continue
-            if self._excluded(topic):
+            if topic in self._injected or self._excluded(topic):
                 continue
             if len(types) != 1:
                 self._warn_once(("types", topic, tuple(types)),
@@ -363,6 +364,64 @@ class RecorderNode(Node):
         except Exception as exc:  # noqa: BLE001 - keep recording the other topics
             self._errors += 1
             self._warn_once(("write", topic, type(exc)), f"write to {topic} failed: {exc}")
+
+    def inject(self, topic: str, type_name: str, offered_qos) -> None:
+        """Record ``topic`` from in-process records instead of a subscription.
+
+        A loop in this process (the chained deployment) hands every message of the topic
+        to :meth:`write_injected` as it produces it, so the bag holds all of them even when
+        the loop publishes to DDS at a lower rate or drops publishes to keep time (as a
+        rosbag2 recorder composed into the process of the nodes it records). The channel,
+        schema and ``offered_qos_profiles`` are those a subscription would have recorded.
+
+        Parameters
+        ----------
+        topic : str
+            Fully qualified topic name.
+        type_name : str
+            ``'pkg/msg/Type'``.
+        offered_qos : sequence of rclpy.qos.QoSProfile
+            The QoS of the topic's publishers (for the bag's metadata).
+        """
+        with self._lock:
+            if self._closed:
+                raise BagError(f"bag {self.output} is closed; cannot inject {topic!r}")
+            self._injected.add(topic)
+        self._writer.add_topic(topic, type_name, qos_profile_to_yaml(list(offered_qos)))
+        self._stamped[topic] = stamped_type(get_message_class(type_name))
+        entry = self._subs.pop(topic, None)
+        if entry is not None:  # subscribed before the injection: the records take over
+            self.destroy_subscription(entry[0])
+
+    def write_injected(self, topic: str, data, stamp_ns: int) -> bool:
+        """Write one serialized message of an injected topic (any thread).
+
+        ``stamp_ns`` is the message's sim-time stamp (its log time with ``log_time: sim``;
+        with ``receive`` the node clock is used, as for received messages). Returns False
+        (and counts it) once the bag is closed.
+        """
+        if self._closed:
+            self._dropped += 1
+            return False
+        if self._sim:
+            log_time = int(stamp_ns)
+            if log_time > self._sim_now:
+                self._sim_now = log_time
+        else:
+            log_time = self.get_clock().now().nanoseconds
+        try:
+            self._writer.write(topic, data, log_time, time.time_ns())
+        except BagError:
+            if self._closed:  # closed meanwhile by another thread
+                self._dropped += 1
+                return False
+            raise
+        return True
+
+    @property
+    def injected(self) -> list:
+        """Topics written from in-process records."""
+        return sorted(self._injected)
 
     def publish_diagnostics(self):
         """Publish the recorder's DiagnosticArray (counts, rate, output)."""
