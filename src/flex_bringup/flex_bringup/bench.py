@@ -10,15 +10,25 @@ asserts a timing. The JSON (``--json``) has exactly these measurement keys::
     offline.solve_ivp_ratio              wall time of a plain scipy solve_ivp (LSODA) of the
                                          same plant and controller, per simulated second,
                                          divided by ours
-    lockstep.<deployment>.rtf            deployment in separate, composed, chained
+    chain_us                             CPU (thread time) of one control period of the
+                                         compiled chain (reference → slow → fast → sum and
+                                         the tracking envelope, the Python call included),
+                                         p50 over the SNHC scenario's states [µs]; beside it
+                                         python_chain_us, the Python chain's
+    lockstep.<deployment>.{rtf, bag_complete}        deployment in separate, composed,
+                                         chained; recorder on
     realtime.<deployment>.<rate_hz>.{on_time, within_two, latency_ms.{p50, p99, max},
-                                     rtf, overruns}      rates 250, 500, 1000; recorder on
+                                     rtf, overruns, bag_complete}   rates 250, 500, 1000
+                                         (chained also 5000); recorder on
 
 plus ``machine`` (cores, load, kernel, python, date) and ``spread`` (the same tree with
 ``[min, max]`` over the runs). ``on_time``: the share of periods stepped with the command
-answering the state stepped from; ``within_two``: answered within two periods (lag ≤ 1).
-``--quick`` runs a smaller set (one run each, the 500 and 1000 Hz rates of chained and
-separate, every lockstep deployment) in about two to four minutes.
+answering the state stepped from; ``within_two``: answered within two periods (lag ≤ 1);
+``bag_complete``: the states in the bag (distinct ``/joint_states`` stamps) per state of
+the run. Chained entries add ``chain_us`` (the run's p50), ``publish_rate_hz`` and
+``publish_dropped`` (periods the publisher side did not send). ``--quick`` runs a smaller
+set (one run each; real time: separate at 250, 500 and 1000 Hz, chained at 1000 and
+5000 Hz; every lockstep deployment) in about three to five minutes.
 """
 
 from __future__ import annotations
@@ -40,6 +50,11 @@ __all__ = ["format_results", "run_benchmarks"]
 
 DEPLOYMENTS = ("separate", "composed", "chained")
 RATES = (250, 500, 1000)
+#: Real-time rates [Hz] per deployment: the full set and ``--quick``'s (the chained loop
+#: also at 5 kHz, a 0.2 ms period).
+FULL_RATES = {"separate": RATES, "composed": RATES, "chained": (*RATES, 5000)}
+QUICK_RATES = {"separate": RATES, "chained": (1000, 5000)}
+QUICK_DEPLOYMENTS = tuple(QUICK_RATES)
 
 
 def _log(progress, msg):
@@ -158,9 +173,25 @@ def bench_offline(duration: float = 6.0, ivp_periods: int = 100) -> dict:
 # --------------------------------------------------------------------------- the stack
 
 
+def bag_complete(bag_dir, steps: int) -> float:
+    """States in a bag (distinct ``/joint_states`` stamps) per state of the run (steps + 1)."""
+    from flex_msgs_util.bag import BagReader, header_stamp_ns
+
+    try:
+        reader = BagReader(bag_dir)
+        if "/joint_states" not in {t.name for t in reader.topics()}:
+            return 0.0
+        stamps = {header_stamp_ns(m.data) for m in reader.messages("/joint_states")}
+    except Exception:  # noqa: BLE001 - an unreadable bag holds nothing
+        return 0.0
+    return len(stamps - {None}) / (int(steps) + 1)
+
+
 def bench_stack(deployment: str, mode: str, rate_hz: float, duration: float,
                 record: bool, workdir: Path) -> dict:
-    """Run the stack through the run script; return the plant's run statistics."""
+    """Run the stack through the run script; return the plant's run statistics (with
+    ``bag_complete`` when recorded; chained runs add ``chained``: the publisher side and
+    the chain's CPU per period)."""
     from .runner import RunError, run_experiment
 
     out = Path(tempfile.mkdtemp(prefix=f"{deployment}-{mode}-{int(rate_hz)}-", dir=workdir))
@@ -173,7 +204,40 @@ def bench_stack(deployment: str, mode: str, rate_hz: float, duration: float,
     summary = out / "plant_summary.json"
     if not summary.is_file():
         return {"error": f"no {summary}"}
-    return json.loads(summary.read_text())
+    s = json.loads(summary.read_text())
+    if record:
+        s["bag_complete"] = bag_complete(out / "bag", s.get("steps", 0))
+    return s
+
+
+def bench_chain(duration: float = 6.0) -> dict:
+    """CPU of one control period of the compiled chain (reference → slow → fast → sum and
+    the tracking envelope, the Python call included): thread time per call [µs] over the
+    states of the default SNHC scenario, and the Python chain's over the same states."""
+    from flex_slow_nn.factory import SensorView
+
+    from .chain import ControlChain
+    from .closed_loop import build_stack, run_offline
+    from .compiled_chain import CompiledChain
+
+    states = run_offline(build_stack("snhc", "tuned"), duration).x
+    dt, period_ns = 1e-3, 1_000_000
+    a, b = build_stack("snhc", "tuned"), build_stack("snhc", "tuned")
+    cc = CompiledChain(lambda: a.trajectory, a.slow, a.fast, a.summer, 2, dt, period_ns,
+                       a.envelope)
+    py = ControlChain(lambda _s, t: b.trajectory.sample(t),
+                      lambda _s, st, ref: b.slow.step(SensorView(st), ref, dt),
+                      lambda _s, st, ub: b.fast.step(st, ub, dt),
+                      lambda _s, ub, uf: b.summer.step(ub, uf), 2, dt, period_ns, b.envelope)
+    out = {}
+    for name, chain in (("compiled", cc), ("python", py)):
+        times = np.empty(len(states))
+        for k, x in enumerate(states):
+            t0 = time.thread_time_ns()
+            chain.answer(k * period_ns, x)
+            times[k] = time.thread_time_ns() - t0
+        out[name] = float(np.percentile(times, 50) * 1e-3)
+    return {"chain_us": out["compiled"], "python_chain_us": out["python"]}
 
 
 def _realtime_leaf(s: dict) -> dict:
@@ -181,12 +245,24 @@ def _realtime_leaf(s: dict) -> dict:
         nan = math.nan
         return {"on_time": nan, "within_two": nan, "latency_ms": {"p50": nan, "p99": nan,
                                                                    "max": nan},
-                "rtf": nan, "overruns": nan, "error": s["error"]}
+                "rtf": nan, "overruns": nan, "bag_complete": nan, "error": s["error"]}
     lat = s["latency_ms"]
-    return {"on_time": s["on_time"], "within_two": s["within_two"],
+    leaf = {"on_time": s["on_time"], "within_two": s["within_two"],
             "latency_ms": {"p50": lat["p50"], "p99": lat["p99"], "max": lat["max"]},
             "rtf": s["rtf"], "overruns": s["overruns"],
-            "jitter_p99_ms": s["jitter_ms"]["p99"], "outcome": s["outcome"]}
+            "jitter_p99_ms": s["jitter_ms"]["p99"], "outcome": s["outcome"],
+            "bag_complete": s.get("bag_complete", math.nan)}
+    _chained_keys(s, leaf)
+    return leaf
+
+
+def _chained_keys(s: dict, leaf: dict) -> None:
+    """The chained run's publisher side and chain CPU, when it has them."""
+    ch = s.get("chained")
+    if ch:
+        leaf["chain_us"] = ch.get("chain_us", {}).get("p50", math.nan)
+        leaf["publish_rate_hz"] = ch.get("publish_rate_hz", math.nan)
+        leaf["publish_dropped"] = ch.get("publish_dropped", math.nan)
 
 
 def _median_tree(trees: list):
@@ -244,36 +320,47 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
     for i in range(runs):
         offline.append(bench_offline(2.0 if quick else 6.0, 50 if quick else 100))
         _log(progress, f"offline run {i + 1}: {offline[-1]}")
+    chain = []
+    for i in range(runs):
+        chain.append(bench_chain(2.0 if quick else 6.0))
+        _log(progress, f"chain run {i + 1}: {chain[-1]}")
     lock = {d: [] for d in DEPLOYMENTS}
     for d in DEPLOYMENTS:
         for i in range(runs):
-            s = bench_stack(d, "lockstep", 1000, 1.0 if quick else 3.0, False, workdir)
-            lock[d].append({"rtf": s.get("rtf", math.nan)})
-            _log(progress, f"lockstep {d} run {i + 1}: rtf {s.get('rtf')} "
-                 f"{s.get('error', '')}")
-    rates = (500, 1000) if quick else RATES
-    deps = ("separate", "chained") if quick else DEPLOYMENTS
-    real = {d: {r: [] for r in rates} for d in deps}
+            s = bench_stack(d, "lockstep", 1000, 1.0 if quick else 3.0, True, workdir)
+            lock[d].append({"rtf": s.get("rtf", math.nan),
+                            "bag_complete": s.get("bag_complete", math.nan)})
+            _chained_keys(s, lock[d][-1])
+            _log(progress, f"lockstep {d} run {i + 1}: rtf {s.get('rtf')}, bag complete "
+                 f"{s.get('bag_complete')} {s.get('error', '')}")
+    rates = {d: (QUICK_RATES if quick else FULL_RATES)[d] for d in
+             (QUICK_DEPLOYMENTS if quick else DEPLOYMENTS)}
+    deps = tuple(rates)
+    real = {d: {r: [] for r in rates[d]} for d in deps}
     for d in deps:
-        for r in rates:
+        for r in rates[d]:
             for i in range(runs):
                 s = bench_stack(d, "realtime", r, 2.0 if quick else 5.0, True, workdir)
                 real[d][r].append(_realtime_leaf(s))
                 leaf = real[d][r][-1]
                 _log(progress, f"realtime {d} {r} Hz run {i + 1}: on_time "
                      f"{leaf['on_time']}, within_two {leaf['within_two']}, rtf {leaf['rtf']}"
-                     f", latency p50 {leaf['latency_ms']['p50']} ms "
-                     f"{leaf.get('error', '')}")
+                     f", latency p50 {leaf['latency_ms']['p50']} ms, bag complete "
+                     f"{leaf['bag_complete']} {leaf.get('error', '')}")
     spread = {}
     res["floor"], spread["floor"] = _median_tree(floors)
     res["offline"], spread["offline"] = _median_tree(offline)
+    med, spr = _median_tree(chain)
+    res["chain_us"], spread["chain_us"] = med["chain_us"], spr["chain_us"]
+    res["python_chain_us"], spread["python_chain_us"] = (med["python_chain_us"],
+                                                         spr["python_chain_us"])
     res["lockstep"], spread["lockstep"] = {}, {}
     for d in DEPLOYMENTS:
         res["lockstep"][d], spread["lockstep"][d] = _median_tree(lock[d])
     res["realtime"], spread["realtime"] = {}, {}
     for d in deps:
         res["realtime"][d], spread["realtime"][d] = {}, {}
-        for r in rates:
+        for r in rates[d]:
             res["realtime"][d][str(r)], spread["realtime"][d][str(r)] = _median_tree(
                 real[d][r])
     res["spread"] = spread
@@ -303,16 +390,21 @@ def format_results(res: dict) -> str:
     lines.append(f"| offline solve_ivp ratio | {_f(res['offline']['solve_ivp_ratio'])} | "
                  f"{_f(sp['offline']['solve_ivp_ratio'][0])}-"
                  f"{_f(sp['offline']['solve_ivp_ratio'][1])} |")
+    lines.append(f"| control period (chain) CPU p50 [µs] | {_f(res['chain_us'])} | "
+                 f"{_f(sp['chain_us'][0])}-{_f(sp['chain_us'][1])} (Python chain "
+                 f"{_f(res['python_chain_us'])}) |")
     for d, v in res["lockstep"].items():
-        lines.append(f"| lockstep {d} rtf | {_f(v['rtf'])} | {_f(sp['lockstep'][d]['rtf'][0])}"
+        lines.append(f"| lockstep {d} rtf (bag complete {_f(v['bag_complete'], '{:.4f}')}) | "
+                     f"{_f(v['rtf'])} | {_f(sp['lockstep'][d]['rtf'][0])}"
                      f"-{_f(sp['lockstep'][d]['rtf'][1])} |")
     lines += ["", "| realtime | rate [Hz] | on_time | within_two | latency p50 / p99 / max "
-              "[ms] | rtf | overruns |", "|---|---|---|---|---|---|---|"]
+              "[ms] | rtf | overruns | bag complete |", "|---|---|---|---|---|---|---|---|"]
     for d, rates in res["realtime"].items():
         for r, v in rates.items():
             lat = v["latency_ms"]
             lines.append(f"| {d} | {r} | {_f(v['on_time'], '{:.4f}')} | "
                          f"{_f(v['within_two'], '{:.4f}')} | {_f(lat['p50'])} / "
                          f"{_f(lat['p99'])} / {_f(lat['max'])} | {_f(v['rtf'], '{:.4f}')} | "
-                         f"{_f(v['overruns'], '{:.0f}')} |")
+                         f"{_f(v['overruns'], '{:.0f}')} | "
+                         f"{_f(v.get('bag_complete', math.nan), '{:.4f}')} |")
     return "\n".join(lines)
