@@ -177,6 +177,32 @@ def test_in_process_with_recorder_gives_a_sim_time_bag(tmp_path, sclc_short):
                                             "tip", "energy"), n=101)
 
 
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_chained_bag_holds_every_period(tmp_path, mode):
+    """The chained loop writes its records into the bag itself: every state and every
+    command, whatever it publishes to DDS (realtime: 100 Hz by default)."""
+    with private_context() as ctx:
+        got = run_chained("snhc", "tuned", duration=0.3, mode=mode, context=ctx,
+                          record_dir=tmp_path / "bag")
+    from flex_msgs_util.bag import BagReader
+
+    assert got.outcome == "finished" and got.meta["records_dropped"] == 0
+    counts = {t.name: t.count for t in BagReader(got.meta["bag"]).topics()}
+    states = len(got)  # 301
+    assert counts["/joint_states"] == states
+    answered = states if mode == "lockstep" else states - 1  # realtime ends on a state
+    for topic in ("/reference", "/slow_torque", "/fast_torque", "/torque_cmd"):
+        assert counts[topic] == answered, (topic, counts)
+    assert counts["/diagnostics"] >= 1 and counts["/clock"] == 31
+    if mode == "realtime":
+        assert got.meta["publish_rate_hz"] == 100.0
+        assert got.meta["published_periods"] < states  # fewer sent than recorded
+    from_bag = bag_to_samples(got.meta["bag"])
+    assert from_bag.outcome == "finished"
+    assert_same(from_bag, got, keys=("x", "u_applied", "theta_d"), n=answered)
+    assert_same(from_bag.rows(answered), got.rows(answered), keys=("u_bar", "u_f", "u"))
+
+
 # --------------------------------------------------------------------------- run script
 
 

@@ -48,7 +48,7 @@ from flex_msgs_util.node import apply_realtime, make_executor, one_line
 from flex_msgs_util.stats import DurationStats
 
 from .chain import ChainFault, ControlChain
-from .stack import build_nodes, process_main
+from .stack import build_nodes, process_main, settle_recorder
 
 __all__ = ["REALTIME_PUBLISH_RATE", "ChainedStack", "main", "run_chained"]
 
@@ -316,9 +316,10 @@ class ChainedStack:
             apply_realtime(plant.p("rt_priority"), plant.p("cpu"), plant.get_logger())
             period = plant.period_ns
             while not loop.running and not loop.ended and not self._stop.is_set():
-                # An in-process recorder gets the records directly: no graph to wait for.
-                loop.on_graph([] if self.recorder is not None else plant.missing(),
-                              time.monotonic_ns())
+                # An in-process recorder gets the records directly; it only has to hear
+                # the diagnostics (the run's outcome travels in the plant's last ones).
+                loop.on_graph(self._recorder_missing() if self.recorder is not None
+                              else plant.missing(), time.monotonic_ns())
                 if not loop.running:
                     time.sleep(0.02)
             if loop.lockstep:
@@ -347,6 +348,13 @@ class ChainedStack:
         finally:
             if self.compiled:
                 self.chain.sync_back()
+
+    def _recorder_missing(self) -> list:
+        """The in-process recorder's subscription to the diagnostics, until it is matched."""
+        sub = self.recorder.subscription(self.plant.resolve_topic_name("diagnostics"))
+        if sub is None or sub.get_publisher_count() < 1:
+            return ["the recorder on diagnostics"]
+        return []
 
     def start(self) -> None:
         """Start the loop thread."""
@@ -421,9 +429,7 @@ def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float 
                 **stack.stats()}
         if record_dir:
             rec = nodes[RECORDER]
-            end = time.monotonic() + 1.0  # the last diagnostics (the records are written)
-            while time.monotonic() < end and rec.counts.get("/diagnostics", 0) < 1:
-                ex.spin_once(timeout_sec=0.02)
+            settle_recorder(rec, nodes["plant"], ex)  # the records are written already
             meta["bag"] = rec.close()
         return samples_from_nodes(nodes, control_period, meta)
     finally:
@@ -487,6 +493,8 @@ def _chained(nodes, ex, stop, cleanup) -> int:
         plant.get_logger().error(f"{stack.records_dropped} periods not written to the bag "
                                  "(the writer could not keep up)")
     _write_stats(plant, stats)
+    if RECORDER in nodes:
+        settle_recorder(nodes[RECORDER], plant, ex)
     return int(plant.exit_code)
 
 

@@ -27,7 +27,7 @@ from flex_msgs_util.node import CONFIG_ERRORS, EXIT, make_executor, one_line
 from .config import node_classes, run_overrides
 from .samples import Samples
 
-__all__ = ["build_nodes", "main", "run_in_process", "samples_from_nodes"]
+__all__ = ["build_nodes", "main", "run_in_process", "samples_from_nodes", "settle_recorder"]
 
 
 def build_nodes(context, overrides: dict | None = None, *, keep_history: bool = False,
@@ -82,6 +82,23 @@ def samples_from_nodes(nodes: dict, dt: float, meta: dict | None = None) -> Samp
                              outcome=loop.status if loop.ended else "stopped",
                              cause=loop.cause, t_event_s=loop.t_event_s,
                              meta={**(meta or {}), **loop.summary(time.monotonic_ns())})
+
+
+def settle_recorder(rec, plant, ex, timeout: float = 2.0) -> bool:
+    """Publish the plant's diagnostics once more after its run ended and spin ``ex`` until
+    the recorder has recorded them (True) or ``timeout`` [s] passed: a bag's outcome is the
+    plant's last diagnostics, and the ones its end published may still be in flight."""
+    count = rec.counts.get("/diagnostics", 0)
+    plant.publish_diagnostics()
+    deadline = time.monotonic() + timeout
+    got = False
+    while time.monotonic() < deadline:
+        ex.spin_once(timeout_sec=0.02)
+        now = rec.counts.get("/diagnostics", 0)
+        if now > count:  # it arrived: take what follows at once, then stop
+            got, count = True, now
+            deadline = min(deadline, time.monotonic() + 0.05)
+    return got
 
 
 def run_in_process(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,
@@ -139,6 +156,7 @@ def run_in_process(controller: str = "sclc", gains: str = "tuned", duration: flo
             want = plant.loop.counts["published"]
             while time.monotonic() < end and rec.counts.get("/torque_cmd", 0) < want:
                 ex.spin_once(timeout_sec=0.02)
+            settle_recorder(rec, plant, ex)
             meta["bag"] = rec.close()
         return samples_from_nodes(nodes, control_period, meta)
     finally:

@@ -147,6 +147,8 @@ class PlantNode(FlexNode):
         needs = [("joint_states", 1, need), ("torque_cmd", 1, 1)]
         if self.p("wait_for_graph"):
             needs += [("reference", 1, 1), ("slow_torque", 1, 2), ("fast_torque", 1, 1)]
+        if rec:  # the run's outcome travels in the plant's last diagnostics: record them
+            needs.append(("diagnostics", 1, 0))
         out = graph_missing(self, needs, rec)
         want = need + (1 if rec else 0)  # DDS matches seen from the plant's own endpoints
         if self.state_pub.get_subscription_count() < want:
