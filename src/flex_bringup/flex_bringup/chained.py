@@ -146,6 +146,7 @@ class ChainedStack:
         self.send = [False, False]  # [monitor, control] topics go to DDS now
         self.loop_work = DurationStats()  # the loop's work per period (wall) [ns]
         self.chain_work = DurationStats()  # the chain's CPU per period (thread time) [ns]
+        self.period_cpu = DurationStats()  # the loop thread's CPU per period [ns]
         self._stop = threading.Event()
         self._tap(nodes)
         # The EventsExecutor of rclpy 7.1.6 has no guard conditions: a 1 ms steady timer on
@@ -324,7 +325,9 @@ class ChainedStack:
                     time.sleep(0.02)
             if loop.lockstep:
                 while loop.running and not self._stop.is_set():
+                    c0 = time.thread_time_ns()
                     self._answer(time.monotonic_ns())
+                    self.period_cpu.add(time.thread_time_ns() - c0)
                 return
             self._answer(time.monotonic_ns())
             deadline = time.monotonic_ns()
@@ -336,11 +339,13 @@ class ChainedStack:
                 while time.monotonic_ns() < deadline:
                     pass
                 t0 = time.monotonic_ns()
+                c0 = time.thread_time_ns()
                 if t0 - deadline > period:  # overrun: do not try to catch up
                     deadline = t0
                 loop.tick(t0)
                 if loop.running:
                     self._answer(time.monotonic_ns())
+                self.period_cpu.add(time.thread_time_ns() - c0)
                 self.loop_work.add(time.monotonic_ns() - t0)
         except Exception as exc:  # noqa: BLE001 - reported by the owner; the loop must end
             self.error = exc
@@ -384,6 +389,9 @@ class ChainedStack:
         if self.chain_work.count:
             out["chain_us"] = {k: v * 1e3 for k, v in self.chain_work.summary_ms().items()
                                if k in ("p50", "p99", "max")}
+        if self.period_cpu.count:
+            out["period_cpu_us"] = {k: v * 1e3 for k, v in self.period_cpu.summary_ms().items()
+                                    if k in ("p50", "p99", "max")}
         if self.loop_work.count:
             out["loop_work_ms"] = self.loop_work.summary_ms()
         return out
