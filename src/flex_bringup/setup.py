@@ -14,7 +14,7 @@ data_files = [
     ('lib/' + package_name, ['scripts/run_stack.sh']),
 ]
 # Paths are relative to this file's folder (pip and colcon both run setup.py from there).
-config_files = sorted(glob('config/*.yaml'))
+config_files = sorted(glob('config/*.yaml') + glob('config/*.json'))
 if config_files:
     data_files.append(('share/' + package_name + '/config', config_files))
 
@@ -34,6 +34,7 @@ setup(
             'flexarm = flex_bringup.cli:main',
             'composed_stack = flex_bringup.stack:main',
             'chained_stack = flex_bringup.chained:main',
+            'foxglove_bridge = flex_bringup.foxglove_bridge:main',
         ],
     },
 )

@@ -17,8 +17,8 @@ import sys
 from flex_msgs_util.names import CONTROLLERS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
-__all__ = ["interfaces_md", "node_classes", "parameter_tables", "run_overrides",
-           "stack_yaml", "topic_table", "write_params_file"]
+__all__ = ["documented_classes", "interfaces_md", "node_classes", "parameter_tables",
+           "run_overrides", "stack_yaml", "topic_table", "write_params_file"]
 
 
 def node_classes() -> dict:
@@ -35,12 +35,21 @@ def node_classes() -> dict:
             "torque_summer": TorqueSummerNode, "recorder": RecorderNode}
 
 
+def documented_classes() -> dict:
+    """:func:`node_classes` and the tools beside the stack (the Foxglove bridge): every node
+    of ``config/stack.yaml`` and of the parameter tables."""
+    from .foxglove_bridge import FoxgloveBridge
+
+    return {**node_classes(), "foxglove_bridge": FoxgloveBridge}
+
+
 def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "lockstep",
                   duration: float = 6.0, params_file: str = "", *,
                   control_period: float = 0.001, executor: str = "events",
                   recorder: str = "", bag: str = "", slow: str = "", fast: str = "",
                   feedback: str = "link", deployment: str = "separate",
                   summary_file: str = "", rt_priority: int = 0, cpu: int = -1,
+                  foxglove_port: int = -1, foxglove_host: str = "127.0.0.1",
                   extra: dict | None = None) -> dict:
     """The parameters of every node for one run: node name -> {parameter: value}.
 
@@ -68,6 +77,9 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
         SCHED_FIFO priority and CPU of every node that answers the loop (none runs at a
         lower priority than the loop); the recorder, which answers nothing, gets the next
         CPU when there is more than one.
+    foxglove_port, foxglove_host : int, str
+        The Foxglove bridge's port and address (``foxglove_bridge`` section; port -1 = no
+        bridge in this run).
     extra : dict, optional
         node -> {parameter: value} merged last.
     """
@@ -104,6 +116,10 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
         ncpu = os.cpu_count() or 1
         if cpu >= 0 and ncpu > 1:
             out[recorder]["cpu"] = (int(cpu) + 1) % ncpu
+    if foxglove_port >= 0:
+        # Like the recorder, on wall time: its timers must run before the first /clock.
+        out["foxglove_bridge"] = {"use_sim_time": False, "port": int(foxglove_port),
+                                  "host": str(foxglove_host)}
     for node, values in (extra or {}).items():
         out.setdefault(node, {}).update(values)
     return out
@@ -142,14 +158,15 @@ def stack_yaml() -> str:
             "# (python -m flex_bringup.config --stack-yaml; a test keeps it in sync). The\n"
             "# sections start with '/**/' so they match under any namespace. The run script\n"
             "# passes this file first, then the run's own params.yaml (the later file wins).\n")
-    sections = [yaml_section(name, cls.param_specs()) for name, cls in node_classes().items()]
+    sections = [yaml_section(name, cls.param_specs())
+                for name, cls in documented_classes().items()]
     return head + "\n".join(sections) + "\n"
 
 
 def parameter_tables() -> str:
     """Markdown tables of every node's parameters (docs/interfaces.md)."""
     return "\n\n".join(markdown_table(name, cls.param_specs())
-                       for name, cls in node_classes().items()) + "\n"
+                       for name, cls in documented_classes().items()) + "\n"
 
 
 def topic_table() -> str:
@@ -193,6 +210,8 @@ def main(argv=None) -> int:
     ap.add_argument("--summary-file", default="", help="the plant's statistics (JSON)")
     ap.add_argument("--rt-priority", type=int, default=0)
     ap.add_argument("--cpu", type=int, default=-1)
+    ap.add_argument("--foxglove-port", type=int, default=-1, help="-1 = no bridge")
+    ap.add_argument("--foxglove-host", default="127.0.0.1")
     ap.add_argument("--out", default="-", help="file to write ('-' = stdout)")
     ap.add_argument("--stack-yaml", action="store_true", help="print config/stack.yaml")
     ap.add_argument("--tables", action="store_true", help="print the parameter tables")
@@ -213,7 +232,8 @@ def main(argv=None) -> int:
                            control_period=a.control_period, executor=a.executor,
                            recorder=a.recorder, bag=a.bag, deployment=a.deployment,
                            summary_file=a.summary_file, rt_priority=a.rt_priority,
-                           cpu=a.cpu)
+                           cpu=a.cpu, foxglove_port=a.foxglove_port,
+                           foxglove_host=a.foxglove_host)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
