@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from .cli_common import UserError, add_common, note, subparser
+from .foxglove_options import add_foxglove_options, checked
 
 __all__ = ["add_commands"]
 
@@ -83,11 +84,16 @@ def _jsonable(obj):
 def cmd_play(a) -> int:
     from flex_msgs_util import bag
 
+    foxglove = checked(a)  # a port in use, a bad host: one line, exit 2, before anything
+    kwargs = dict(topics=a.topics or None, rate=a.rate, loop=a.loop, clock=a.clock,
+                  expect_subscribers=a.wait_for_subscribers,
+                  subscriber_timeout=a.subscriber_timeout if a.wait_for_subscribers else None,
+                  delay=a.delay, progress=_Bar(a, "play"))
     try:
-        counts = bag.play(a.path, topics=a.topics or None, rate=a.rate, loop=a.loop,
-                          clock=a.clock, expect_subscribers=a.wait_for_subscribers,
-                          subscriber_timeout=a.subscriber_timeout if a.wait_for_subscribers
-                          else None, delay=a.delay, progress=_Bar(a, "play"))
+        if foxglove is None:
+            counts = bag.play(a.path, **kwargs)
+        else:
+            counts = _play_with_foxglove(a, foxglove, kwargs)
     except TimeoutError as exc:
         raise UserError(str(exc)) from None
     total = sum(counts.values())
@@ -97,6 +103,47 @@ def cmd_play(a) -> int:
         print(f"played {total} messages on {len(counts)} topics: "
               + ", ".join(f"{t} {n}" for t, n in sorted(counts.items())))
     return 0
+
+
+def _settled(predicate, seconds: float = 0.3):
+    """A predicate that is true once ``predicate()`` has been true for ``seconds`` (the
+    other side of a fresh DDS match completes meanwhile, so the first messages arrive)."""
+    since = []
+
+    def ready():
+        if not predicate():
+            since.clear()
+            return False
+        since[:] = since or [time.monotonic()]
+        return time.monotonic() - since[0] >= seconds
+
+    return ready
+
+
+def _play_with_foxglove(a, foxglove, kwargs) -> dict:
+    """Play the bag with a Foxglove bridge in this process: once a client watches a topic
+    (at most ``--subscriber-timeout`` s, then anyway), like a live run."""
+    import rclpy
+    from rclpy.context import Context
+
+    from flex_msgs_util import bag
+
+    from .foxglove_bridge import serve
+
+    bag.BagReader(a.path)  # a bad path stops here with one line, before any server starts
+    port, host = foxglove
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        with serve(context, port=port, host=host) as bridge:
+            note(a, f"bag play: Foxglove bridge on {bridge.url}; playing once a client "
+                 f"watches a topic (at most {a.subscriber_timeout:g} s, then anyway)")
+            counts = bag.play(a.path, context=context, ready=_settled(bridge.watched),
+                              ready_timeout=a.subscriber_timeout, **kwargs)
+            note(a, f"bag play: Foxglove bridge {bridge.summary_line()}")
+    finally:
+        rclpy.try_shutdown(context=context)
+    return counts
 
 
 def cmd_plot(a) -> int:
@@ -164,9 +211,11 @@ def add_commands(sub) -> None:
     q.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                    help="wait until every topic has N matched subscribers")
     q.add_argument("--subscriber-timeout", type=_positive, default=30.0, metavar="S",
-                   help="give up waiting for the subscribers after S seconds")
+                   help="give up waiting for the subscribers after S seconds (with "
+                        "--foxglove: for a Foxglove client, then play anyway)")
     q.add_argument("--delay", type=_nonneg, default=0.0, metavar="S",
                    help="seconds to wait before the first message")
+    add_foxglove_options(q, "the played messages")
     add_common(q)
     q.set_defaults(func=cmd_play)
 

@@ -11,6 +11,7 @@ from pathlib import Path
 from flex_msgs_util.names import DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 
 from .cli_common import EXIT, UserError, add_common, note, subparser
+from .foxglove_options import add_foxglove_options, checked
 
 __all__ = ["add_commands", "duration_arg", "prepare_run_dir", "run_summary"]
 
@@ -141,17 +142,23 @@ def cmd_run(a) -> int:
     from .samples import bag_to_samples
 
     params = load_params(a.params)  # a bad file stops here with one line (exit 2)
+    foxglove = checked(a)  # a port in use, a bad host: one line (exit 2)
     run_dir = prepare_run_dir(a.out, a.run_dir, a.force)
     config = {"controller": a.controller, "gains": a.gains, "mode": a.mode,
               "deployment": a.deployment, "duration_s": a.duration,
               "params_file": a.params or "", "executor": a.executor}
     note(a, f"flexarm run: {run_dir}")
+    if foxglove is not None:
+        note(a, f"flexarm run: Foxglove bridge on ws://{foxglove[1]}:{foxglove[0]} (open "
+             "Foxglove on it; layout src/flex_bringup/config/foxglove_layout.json)")
     t0 = time.monotonic()
     try:
         bag = runner.run_experiment(
             a.controller, a.gains, a.mode, a.duration, a.params, run_dir,
             deployment=a.deployment, timeout=a.timeout, executor=a.executor,
-            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet)
+            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet,
+            foxglove=None if foxglove is None else foxglove[0],
+            foxglove_host=None if foxglove is None else foxglove[1])
     except runner.RunError as exc:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: stack done in {time.monotonic() - t0:.1f} s; summarising")
@@ -202,5 +209,6 @@ def add_commands(sub) -> None:
                    help="SCHED_FIFO priority of the control loop (0 = normal)")
     p.add_argument("--cpu", type=int, default=-1, metavar="K",
                    help="pin the control loop to CPU K (-1 = any)")
+    add_foxglove_options(p, "every topic of the run, live,")
     add_common(p)
     p.set_defaults(func=cmd_run)

@@ -128,7 +128,8 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
                    deployment: str = "separate", control_period: float | None = None,
                    timeout: float | None = None, executor: str | None = None,
                    rt_priority: int = 0, cpu: int = -1, domain: int | None = None,
-                   progress: bool = True, record: bool = True, stop_event=None) -> Path:
+                   progress: bool = True, record: bool = True, stop_event=None,
+                   foxglove: int | None = None, foxglove_host: str | None = None) -> Path:
     """Run one experiment through the run script; return the bag directory.
 
     Parameters
@@ -151,6 +152,9 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
     stop_event : threading.Event, optional
         Set it to stop the run as a signal would; with it, no signal handlers are installed
         (for a run started from a thread).
+    foxglove : int, optional
+        Start the Foxglove bridge beside the nodes on this port (0 = any free port; None =
+        no bridge); ``foxglove_host`` its address (default 127.0.0.1).
 
     Raises
     ------
@@ -189,6 +193,10 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
         cmd += ["--cpu", str(int(cpu))]
     if not record:
         cmd += ["--no-record"]
+    if foxglove is not None:
+        cmd += ["--foxglove", str(int(foxglove))]
+        if foxglove_host:
+            cmd += ["--foxglove-host", str(foxglove_host)]
     env = dict(os.environ, ROS_DOMAIN_ID=str(dom), FLEXARM_DOMAIN_CHECKED="1")
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     interrupted = []

@@ -5,6 +5,7 @@
 #                [--deployment separate|composed|chained] [--duration S] [--params FILE]
 #                [--out DIR] [--control-period S] [--timeout S] [--executor single|events]
 #                [--rt-priority N] [--cpu K] [--no-record]
+#                [--foxglove PORT [--foxglove-host HOST]]
 #
 # Deployments (the same node classes each time):
 #   separate  one process per node over topics (recorder, trajectory, slow_controller,
@@ -13,6 +14,11 @@
 #   chained   one real-time loop calling plant -> reference -> slow -> fast -> sum in memory,
 #             every node still publishing its topics (ros2_control style).
 # The recorder is always its own process (bag DIR/bag, sim-time log times).
+# --foxglove PORT adds the Foxglove bridge (flex_bringup foxglove_bridge), also its own
+# process, started before the nodes (a client can connect before state 0) and stopped with
+# them: every topic live on ws://HOST:PORT (HOST default 127.0.0.1; PORT 0 = any free
+# port, the log says which). A port in use or a host that cannot be bound is refused before
+# any node starts (exit 2); the bridge ending during the run is a warning, not a failure.
 #
 # Domain: with ROS_DOMAIN_ID set it must hold no node with a stack name (else the run is
 # refused); unset, a free domain is picked (python -m flex_bringup.domain). The domain is
@@ -58,7 +64,7 @@ ROOT="$(find_root)"
 
 controller=snhc; gains=tuned; mode=lockstep; deployment=separate; duration=6.0
 params=""; out=""; control_period=0.001; run_timeout=""; executor=events
-rt_priority=0; cpu=-1; record=1
+rt_priority=0; cpu=-1; record=1; foxglove_port=""; foxglove_host=127.0.0.1
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --controller) controller="${2:?--controller needs a value}"; shift 2 ;;
@@ -74,6 +80,8 @@ while [[ $# -gt 0 ]]; do
         --rt-priority) rt_priority="${2:?--rt-priority needs a value}"; shift 2 ;;
         --cpu) cpu="${2:?--cpu needs a value}"; shift 2 ;;
         --no-record) record=0; shift ;;
+        --foxglove) foxglove_port="${2:?--foxglove needs a port}"; shift 2 ;;
+        --foxglove-host) foxglove_host="${2:?--foxglove-host needs a value}"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) usage; die "unknown argument '$1'" ;;
     esac
@@ -97,6 +105,10 @@ if [[ -z "$run_timeout" ]]; then
     run_timeout="$(awk -v d="$duration" 'BEGIN { printf "%d", 120 + 50 * d }')"
 fi
 is_number "$run_timeout" || die "--timeout: expected seconds, got '$run_timeout'"
+if [[ -n "$foxglove_port" ]]; then
+    [[ "$foxglove_port" =~ ^[0-9]+$ ]] \
+        || die "--foxglove: expected a TCP port 0..65535, got '$foxglove_port'"
+fi
 if [[ -n "$params" ]]; then
     [[ -f "$params" ]] || die "--params: no such file '$params'"
     params="$(cd "$(dirname "$params")" && pwd)/$(basename "$params")"
@@ -113,6 +125,10 @@ mkdir -p "$logs/ros"
 
 python="$ROOT/.venv/bin/python"
 [[ -x "$python" ]] || python="$(command -v python3)"
+if [[ -n "$foxglove_port" ]] && ! fx_err="$("$python" -m flex_bringup.foxglove_options \
+        "$foxglove_host" "$foxglove_port" 2>&1)"; then
+    die "$(printf '%s' "$fx_err" | tail -n 1 | sed 's/^error: //')"
+fi
 
 # ------------------------------------------------------------------ environment
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
@@ -142,7 +158,8 @@ recorder_name=""; (( record )) && recorder_name=recorder
     --duration "$duration" --params "$params" --control-period "$control_period" \
     --executor "$executor" --deployment "$deployment" --recorder "$recorder_name" \
     --bag "$bag" --summary-file "$out/plant_summary.json" --rt-priority "$rt_priority" \
-    --cpu "$cpu" --out "$run_yaml" || die "could not write $run_yaml"
+    --cpu "$cpu" --foxglove-port "${foxglove_port:--1}" --foxglove-host "$foxglove_host" \
+    --out "$run_yaml" || die "could not write $run_yaml"
 param_args=()
 [[ -f "$stack_yaml" ]] && param_args+=(--params-file "$stack_yaml")
 param_args+=(--params-file "$run_yaml")
@@ -222,6 +239,10 @@ stop_all() {  # every node but the recorder first, then the recorder
         if [[ "${names[$i]}" == recorder ]]; then rec="${pids[$i]}"; else others+=("${pids[$i]}"); fi
     done
     [[ ${#others[@]} -gt 0 ]] && stop_pids "${others[@]}"
+    if [[ -f "$logs/foxglove_bridge.log" ]]; then
+        grep -o "\[foxglove_bridge\]: stopped: .*" "$logs/foxglove_bridge.log" \
+            | sed 's/^\[foxglove_bridge\]: /run_stack: foxglove_bridge /' >&2 || true
+    fi
     if [[ -n "$rec" ]]; then
         sleep 0.3  # the last messages reach the recorder
         stop_pids "$rec"
@@ -266,6 +287,11 @@ if (( record )); then
     start_node recorder flex_msgs_util recorder flex_msgs_util.recorder_node
     wait_ready recorder recorder "recording to"
 fi
+if [[ -n "$foxglove_port" ]]; then
+    start_node foxglove_bridge flex_bringup foxglove_bridge flex_bringup.foxglove_bridge
+    wait_ready foxglove_bridge foxglove_bridge "listening on"
+    log "foxglove: $(grep -o 'listening on ws://[^ ]*' "$logs/foxglove_bridge.log" | head -n 1)"
+fi
 case "$deployment" in
     separate)
         start_node trajectory flex_trajectory trajectory flex_trajectory.node
@@ -297,9 +323,17 @@ log "experiment running"
 # ------------------------------------------------------------------ run
 main_pid="$(pid_of "$main")"
 t_start=$SECONDS
+bridge_gone=0
 timeout_s="$(awk -v t="$run_timeout" 'BEGIN { printf "%d", (t == int(t)) ? t : int(t) + 1 }')"
 while alive "$main_pid"; do
     for i in "${!names[@]}"; do
+        if [[ "${names[$i]}" == foxglove_bridge ]]; then
+            if ! alive "${pids[$i]}" && (( ! bridge_gone )); then
+                bridge_gone=1  # a viewer: the run goes on without it
+                log "warning: foxglove_bridge ended during the run; see $logs/foxglove_bridge.log"
+            fi
+            continue
+        fi
         if [[ "${names[$i]}" != "$main" ]] && ! alive "${pids[$i]}"; then
             wait "${pids[$i]}" 2>/dev/null && rc=0 || rc=$?
             log "error: ${names[$i]} exited during the run (code $rc); see $logs/${names[$i]}.log"

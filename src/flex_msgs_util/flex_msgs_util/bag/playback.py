@@ -29,7 +29,7 @@ def _check_seconds(value, name, allow_none=False):
 def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
          qos_by_topic=None, start_paused=False, *, node_name=None, expect_subscribers=0,
          subscriber_timeout=None, delay=0.0, progress=None, stop_event=None,
-         clock_topic="/clock", wait_for_subscribers=None):
+         clock_topic="/clock", wait_for_subscribers=None, ready=None, ready_timeout=None):
     """Republish a bag's serialized messages with their recorded relative timing.
 
     Parameters
@@ -73,6 +73,12 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
     stop_event : threading.Event, optional
         Set it to stop playback.
     clock_topic : str, optional
+    ready : callable, optional
+        ``ready() -> bool``: after the subscribers and before ``delay``, wait (spinning)
+        until it is true, e.g. until a Foxglove client watches (the bridge of ``flexarm
+        bag play --foxglove``); at most ``ready_timeout`` seconds (None: until
+        ``stop_event`` or shutdown), then play anyway.
+    ready_timeout : float, optional
     wait_for_subscribers : float, optional
         Deprecated (DeprecationWarning), the former form: up to this many seconds, wait for
         one subscriber per topic, then play anyway. Use ``expect_subscribers`` and
@@ -121,6 +127,9 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
         if seconds > 0 and expect_subscribers == 0:
             expect_subscribers, subscriber_timeout, start_anyway = 1, seconds, True
     delay = _check_seconds(delay, "delay")
+    ready_timeout = _check_seconds(ready_timeout, "ready_timeout", True)
+    if ready is not None and not callable(ready):
+        raise BagError(f"ready must be a callable () -> bool, got {ready!r}")
     if progress is not None and not callable(progress):
         raise BagError(f"progress must be a callable (done, total), got {progress!r}")
     use_clock = per_message_clock or clock_hz is not None
@@ -186,6 +195,10 @@ def play(path, topics=None, rate=1.0, loop=False, clock=False, context=None,
                 topic, n = lacking()[0]
                 raise TimeoutError(f"play: {topic} has {n} of {expect_subscribers} expected "
                                    f"subscriber(s) after {subscriber_timeout:g} s")
+            executor.spin_once(timeout_sec=0.01)
+        ready_end = None if ready_timeout is None else time.monotonic() + ready_timeout
+        while (ready is not None and not stopped() and not ready()
+               and (ready_end is None or time.monotonic() < ready_end)):
             executor.spin_once(timeout_sec=0.01)
         delay_end = time.monotonic() + delay
         while not stopped() and time.monotonic() < delay_end:
