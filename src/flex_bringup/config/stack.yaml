@@ -24,7 +24,7 @@
     start_delay: 0.0  # wall time between a complete handshake and state 0 [s]
     exit_when_finished: true  # exit the process when the run ended
     clock_period: 0.01  # sim time between /clock messages [s] (read-only)
-    monitor_period: 0.01  # sim time between tip and link1_tip messages [s] (read-only)
+    monitor_period: 0.01  # sim time between tip, link1_tip and deflection messages [s] (read-only)
     marker_period: 0.03333333333333333  # sim time between arm_markers messages (the deformed arm for RViz/Foxglove) [s] (read-only)
     summary_file: ''  # write the run's statistics here as JSON when it ends ('' = no file) (read-only)
     source.torque_cmd: 'torque_summer'  # node allowed to publish torque_cmd ('' = any publisher) (read-only)
@@ -55,6 +55,7 @@
     feedback: 'link'  # what the slow loop closes on: link angle θ or rotor angle α (read-only)
     nn_seed: -1  # seed of random initial NN weights V̂(0) (-1 = the set's default) (read-only)
     tracking_error_max: 0.5  # tracking envelope |θd − θ| [rad] (read-only)
+    monitor_period: 0.01  # sim time between tracking_error messages [s] (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
     source.reference: 'trajectory'  # node allowed to publish reference ('' = any publisher) (read-only)
 /**/fast_controller:
@@ -91,3 +92,12 @@
     max_unflushed_s: 0.5  # loss bound of a hard kill: a chunk is written once it spans this much log time or is this old [s] (read-only)
     chunk_size: 262144  # uncompressed MCAP chunk size [B] (read-only)
     cpu: -1  # CPU to pin the recorder's process to (-1 = no pinning) (read-only)
+/**/foxglove_bridge:
+  ros__parameters:
+    port: 8765  # TCP port of the WebSocket server (0 = any free port; the log says which) (read-only)
+    host: '127.0.0.1'  # address the server listens on (0.0.0.0 = every interface: anyone on the network can watch) (read-only)
+    discovery_period: 0.2  # time between scans of the graph for new topics [s]
+    exclude: ['/parameter_events']  # topics not to advertise (fnmatch patterns of fully qualified names)
+    depth: 10  # history depth of each best-effort subscription (older samples are overwritten, counted as dropped) (read-only)
+    backlog: 1024  # messages queued per client before the oldest is dropped (the SDK's send queue) (read-only)
+    nice: 10  # niceness the foxglove_bridge executable adds to its process (the control loop goes first) (read-only)

@@ -72,6 +72,12 @@ TOPICS = {
             "end-effector (link 2 tip) position in frame base [m]"),
     "link1_tip": ("geometry_msgs/msg/PointStamped", "plant", (),
                   "link 1 tip position in frame base [m]"),
+    "deflection": ("sensor_msgs/msg/JointState", "plant", (),
+                   "joint1, joint2: δ = α − θ [rad], δ̇; link1_tip, link2_tip: tip deflection "
+                   "v_i(l) [m], v̇_i(l) (position, velocity), every monitor_period"),
+    "tracking_error": ("sensor_msgs/msg/JointState", "slow_controller", (),
+                       "joint1, joint2: e = θd − θ [rad] (position), ė = θ̇d − θ̇ [rad/s] "
+                       "(velocity), every monitor_period"),
     "arm_markers": ("visualization_msgs/msg/MarkerArray", "plant", (),
                     "the deformed arm (line strips, joints, payload) in frame base"),
     "diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "every node", ("plant",),

@@ -18,7 +18,8 @@ newest.
 No deadline QoS: a missing state is counted by the consumers from the gaps between stamps
 (the EventsExecutor of rclpy 7.1.6 can deadlock on a deadline event, rmw_fastrtps#890).
 
-Monitoring topics (``tip``, ``link1_tip``, ``arm_markers``) and ``/clock``: reliable,
+Monitoring topics (``tip``, ``link1_tip``, ``deflection``, ``tracking_error``,
+``arm_markers``) and ``/clock``: reliable,
 keep-last 10, volatile. ``diagnostics``: the rclpy default profile (reliable, depth 10).
 """
 

@@ -9,6 +9,15 @@ and the arm-parameter parameters every node that needs the model declares.
 * ``link{i}_mode{j}``: q_ij, q̇_ij, effort 0.
 
 Consumers read it by joint name (any order, extra joints allowed).
+
+``deflection`` (sensor_msgs/JointState, a monitoring topic stamped like the state, every
+``monitor_period``; :class:`DeflectionPacker`):
+
+* ``joint1``, ``joint2``: joint deflection δ = α − θ [rad], δ̇ [rad/s];
+* ``link1_tip``, ``link2_tip``: link tip deflection v_i(l) [m], v̇_i(l) [m/s];
+
+no efforts. What a plot shows directly (``joint_states`` has only k_s δ, and no tip
+deflection at all).
 """
 
 from __future__ import annotations
@@ -30,8 +39,12 @@ from flex_msgs_util.params import ParamSpec
 from .params import ArmParams, load_params
 from .types import ArmState, state_slices
 
-__all__ = ["ARM_PARAMS", "PLANT_PARAMS", "StatePacker", "arm_state_from_msg", "load_arm",
-           "point_stamped", "state_vector_from_msg"]
+__all__ = ["ARM_PARAMS", "DEFLECTION_NAMES", "DeflectionPacker", "PLANT_PARAMS",
+           "StatePacker", "arm_state_from_msg", "load_arm", "point_stamped",
+           "state_vector_from_msg"]
+
+#: Joint names of the ``deflection`` message, in order.
+DEFLECTION_NAMES = (*JOINTS, "link1_tip", "link2_tip")
 
 #: The parameters of every node that uses the arm model.
 ARM_PARAMS = (
@@ -71,7 +84,7 @@ PLANT_PARAMS = (
     ParamSpec("exit_when_finished", True, "exit the process when the run ended"),
     ParamSpec("clock_period", 0.01, "sim time between /clock messages", unit="s",
               lo=1e-5, hi=10.0, read_only=True),
-    ParamSpec("monitor_period", 0.01, "sim time between tip and link1_tip "
+    ParamSpec("monitor_period", 0.01, "sim time between tip, link1_tip and deflection "
               "messages", unit="s", lo=1e-5, hi=10.0, read_only=True),
     ParamSpec("marker_period", 1.0 / 30.0, "sim time between arm_markers messages (the "
               "deformed arm for RViz/Foxglove)", unit="s", lo=1e-3, hi=10.0, read_only=True),
@@ -120,6 +133,42 @@ class StatePacker:
                                  np.asarray(u_applied, float), np.zeros(self._n_modal)])
         return pack_joint_state(self.names, x[self._pos], x[self._vel], effort,
                                 stamp_ns=stamp_ns)
+
+
+class DeflectionPacker:
+    """Packs the ``deflection`` message of a state: δ, δ̇ of the joints, v_i(l), v̇_i(l) of the
+    link tips (see the module docstring).
+
+    Parameters
+    ----------
+    modes : int
+        Assumed modes per link.
+    tip_deflections : callable
+        ``x -> [v1(l), v2(l)]`` [m] of a state vector (the simulator's); linear in q, so
+        applied to a vector holding q̇ in q's place it gives the rates.
+    """
+
+    def __init__(self, modes: int, tip_deflections):
+        sl = state_slices(modes)
+        self._theta, self._alpha, self._q = sl["theta"], sl["alpha"], sl["q"]
+        self._theta_dot, self._alpha_dot, self._q_dot = (sl["theta_dot"], sl["alpha_dot"],
+                                                         sl["q_dot"])
+        self._n = 2 * (4 + 2 * modes)
+        self._tip = tip_deflections
+
+    def values(self, x):
+        """``(position, velocity)``: [δ1, δ2, v1(l), v2(l)], [δ̇1, δ̇2, v̇1(l), v̇2(l)]."""
+        x = np.asarray(x, dtype=float)
+        rates = np.zeros(self._n)
+        rates[self._q] = x[self._q_dot]
+        pos = np.concatenate([x[self._alpha] - x[self._theta], self._tip(x)])
+        vel = np.concatenate([x[self._alpha_dot] - x[self._theta_dot], self._tip(rates)])
+        return pos, vel
+
+    def pack(self, x, stamp_ns: int):
+        """The ``deflection`` message of state ``x``."""
+        pos, vel = self.values(x)
+        return pack_joint_state(DEFLECTION_NAMES, pos, vel, stamp_ns=stamp_ns)
 
 
 def state_vector_from_msg(msg, modes: int) -> np.ndarray:

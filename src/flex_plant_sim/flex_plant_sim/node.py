@@ -5,7 +5,9 @@ watchdog, motor limits, envelope) to ROS: the ``torque_cmd`` subscription feeds
 ``on_command``, a steady timer feeds ``tick``, the graph feeds the handshake, and the loop's
 sink publishes ``joint_states`` (layout: :mod:`flex_plant_sim.interface`), ``/clock`` and
 the monitoring topics ``tip`` and ``link1_tip`` (geometry_msgs/PointStamped, frame
-``base`` [m]) and ``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
+``base`` [m]), ``deflection`` (sensor_msgs/JointState: δ of the joints [rad], v_i(l) of the
+link tips [m], and their rates; :class:`flex_plant_sim.interface.DeflectionPacker`) and
+``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
 
 Timing: state k is stamped ``k * control_period`` (sim time) in both modes. Lockstep: the
 plant steps when the command stamped like its last state arrives. Realtime: a steady timer
@@ -42,7 +44,7 @@ from flex_msgs_util.node import (
 from flex_msgs_util.qos import CLOCK_QOS, MONITOR_QOS, control_qos
 
 from .envelope import Envelope
-from .interface import PLANT_PARAMS, StatePacker, load_arm, point_stamped
+from .interface import PLANT_PARAMS, DeflectionPacker, StatePacker, load_arm, point_stamped
 from .loop import LoopConfig, PlantLoop
 from .markers import arm_marker_array
 from .model import ArmModel
@@ -83,6 +85,7 @@ class PlantNode(FlexNode):
             torque_max=params.torque_max, torque_rate_max=params.torque_rate_max,
             envelope=Envelope.from_params(params, self.p("tracking_error_max"))), self)
         self.packer = StatePacker(params.modes, params.k_s)
+        self.deflection_packer = DeflectionPacker(params.modes, self.sim.tip_deflections)
         self._clock_every = max(1, int(round(self.p("clock_period") / self.control_period)))
         self._monitor_every = max(1, int(round(self.p("monitor_period")
                                                / self.control_period)))
@@ -90,6 +93,7 @@ class PlantNode(FlexNode):
         self.clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS)
         self.tip_pub = self.create_publisher(PointStamped, "tip", MONITOR_QOS)
         self.tip1_pub = self.create_publisher(PointStamped, "link1_tip", MONITOR_QOS)
+        self.deflection_pub = self.create_publisher(JointState, "deflection", MONITOR_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, "arm_markers", MONITOR_QOS)
         self._marker_every = max(1, int(round(self.p("marker_period") / self.control_period)))
         self.outbox = collections.deque()  # chained: states the publisher side sends
@@ -166,7 +170,8 @@ class PlantNode(FlexNode):
             self.emit_state(k, stamp_ns, x, u_applied, resend)
 
     def emit_state(self, k, stamp_ns, x, u_applied, resend=False):
-        """Pack and publish state k: joint_states, and /clock and the tips when due."""
+        """Pack and publish state k: joint_states, and /clock, the tips and the deflections
+        when due (the chained deployment's publisher side calls this too)."""
         self.state_pub.publish(self.packer.pack(x, u_applied, stamp_ns))
         if resend:
             return
@@ -175,6 +180,7 @@ class PlantNode(FlexNode):
         if k % self._monitor_every == 0:
             self.tip1_pub.publish(point_stamped(self.sim.link1_tip_position(x), stamp_ns))
             self.tip_pub.publish(point_stamped(self.sim.tip_position(x), stamp_ns))
+            self.deflection_pub.publish(self.deflection_packer.pack(x, stamp_ns))
         if k % self._marker_every == 0:
             self.marker_pub.publish(arm_marker_array(self.model, x, stamp_ns))
 

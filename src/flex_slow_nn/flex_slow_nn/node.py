@@ -12,10 +12,18 @@ angles α.
 
 Envelope: a tracking error |θd − θ| beyond ``tracking_error_max`` is a fault: diagnostics
 ERROR at once, no answer any more, and the plant ends the run as diverged at that state.
+
+Monitoring: every ``monitor_period`` of sim time the node publishes ``tracking_error``
+(sensor_msgs/JointState, names ``joint1``, ``joint2``, position e = θd − θ [rad], velocity
+ė = θ̇d − θ̇ [rad/s], stamped like the state), which no other topic carries in a form a plot
+can show. :meth:`SlowControllerNode.step` keeps the error of a monitored stamp and
+:meth:`SlowControllerNode.pack` publishes it beside ū, so the chained deployment (its loop
+calls ``step``, its publisher side ``pack``) publishes it off the loop as the others do.
 """
 
 from __future__ import annotations
 
+import collections
 import copy
 import math
 import sys
@@ -29,7 +37,7 @@ from flex_msgs_util.msgs import pack_joint_state
 from flex_msgs_util.names import FEEDBACK, GAIN_SETS, JOINTS, SLOW_CONTROLLERS
 from flex_msgs_util.node import PairingNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
-from flex_msgs_util.qos import control_qos
+from flex_msgs_util.qos import MONITOR_QOS, control_qos
 from flex_plant_sim.envelope import Envelope
 from flex_plant_sim.interface import ARM_PARAMS, arm_state_from_msg, load_arm
 from flex_plant_sim.types import ArmState, state_slices
@@ -55,6 +63,8 @@ class SlowControllerNode(PairingNode):
                         "set's default)", lo=-1, hi=2**31 - 1, read_only=True),
               ParamSpec("tracking_error_max", 0.5, "tracking envelope |θd − θ|", unit="rad",
                         lo=1e-6, hi=1e3, read_only=True),
+              ParamSpec("monitor_period", 0.01, "sim time between tracking_error messages",
+                        unit="s", lo=1e-5, hi=10.0, read_only=True),
               source_param("joint_states"), source_param("reference"))
     slots = ("state", "reference")
     primary = "state"
@@ -74,6 +84,12 @@ class SlowControllerNode(PairingNode):
         self.envelope = Envelope(tracking_error=self.p("tracking_error_max"))
         self._init_pairing()
         self.out_pub = self.create_publisher(JointState, "slow_torque", control_qos())
+        self.error_pub = self.create_publisher(JointState, "tracking_error", MONITOR_QOS)
+        self._monitor_every = max(1, int(round(self.p("monitor_period")
+                                               / self.control_period)))
+        # (stamp, e, ė) of monitored stamps: step() appends (the chained loop thread),
+        # pack() takes (the publisher side); bounded, so unpacked stamps cannot pile up.
+        self._monitored = collections.deque(maxlen=64)
         self.add_paired_input("state", "joint_states", JointState, self._state,
                               from_plant=True)
         self.add_paired_input("reference", "reference", JointTrajectory, self._reference)
@@ -104,7 +120,10 @@ class SlowControllerNode(PairingNode):
         reported as a fault (recorded with keep_history)."""
         u_bar = self.controller.step(SensorView(state, self.feedback), reference,
                                      self.control_period)
-        why = self.envelope.check_tracking(reference.pos - state.theta)
+        e = reference.pos - state.theta
+        if (stamp_ns // self.period_ns) % self._monitor_every == 0:
+            self._monitored.append((stamp_ns, e, reference.vel - state.theta_dot))
+        why = self.envelope.check_tracking(e)
         if why:
             self.report_fault(f"{why} at t = {state.t:.3f} s")
         if self.keep_history:
@@ -119,7 +138,14 @@ class SlowControllerNode(PairingNode):
         return u_bar
 
     def pack(self, stamp_ns, u_bar) -> JointState:
-        """The ``slow_torque`` message of ū."""
+        """The ``slow_torque`` message of ū; at a monitored stamp, first publishes its
+        ``tracking_error`` (kept by :meth:`step`)."""
+        queue = self._monitored
+        while queue and queue[0][0] < stamp_ns:  # stamps never packed (dropped periods)
+            queue.popleft()
+        if queue and queue[0][0] == stamp_ns:
+            _, e, e_dot = queue.popleft()
+            self.error_pub.publish(pack_joint_state(JOINTS, e, e_dot, stamp_ns=stamp_ns))
         return pack_joint_state(JOINTS, effort=u_bar, stamp_ns=stamp_ns)
 
     def compute(self, stamp_ns, state, reference):
