@@ -46,7 +46,11 @@ from flex_trajectory.interface import reference_from_msg, sample_time
 
 from .factory import SensorView, make_slow_controller
 
-__all__ = ["SlowControllerNode", "main"]
+__all__ = ["MONITOR_BACKLOG", "SlowControllerNode", "main"]
+
+#: Monitored stamps kept until their ``tracking_error`` is published (more than the chained
+#: publisher side's lag in periods, flex_bringup.chained.QUEUE_PERIODS).
+MONITOR_BACKLOG = 4096
 
 
 class SlowControllerNode(PairingNode):
@@ -88,8 +92,9 @@ class SlowControllerNode(PairingNode):
         self._monitor_every = max(1, int(round(self.p("monitor_period")
                                                / self.control_period)))
         # (stamp, e, ė) of monitored stamps: step() appends (the chained loop thread),
-        # pack() takes (the publisher side); bounded, so unpacked stamps cannot pile up.
-        self._monitored = collections.deque(maxlen=64)
+        # pack() takes (the publisher side, which may lag the loop by up to 2000 periods in
+        # lockstep); bounded above that, so stamps never packed cannot pile up.
+        self._monitored = collections.deque(maxlen=MONITOR_BACKLOG)
         self.add_paired_input("state", "joint_states", JointState, self._state,
                               from_plant=True)
         self.add_paired_input("reference", "reference", JointTrajectory, self._reference)
