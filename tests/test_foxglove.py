@@ -209,16 +209,24 @@ def test_the_layout_draws_from_a_recording(live, tmp_path):
 
 
 def test_bridge_forwards_bytes_unchanged_and_follows_client_subscriptions(ros_context):
-    """Raw CDR in, the same bytes out; a topic is taken from DDS only while watched."""
+    """Raw CDR in, the same bytes out (those a raw subscription of the test receives); a
+    topic is taken from DDS only while watched."""
     import rclpy
-    from rclpy.serialization import serialize_message
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.serialization import deserialize_message
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
 
     from flex_bringup.foxglove_bridge import serve
     from flex_msgs_util.msgs import ns_to_stamp, pack_joint_state
+    from flex_msgs_util.node import InfoCallback
 
     node = rclpy.create_node("fx_source", context=ros_context)
+    wire = []  # what DDS delivers, serialized
+    node.create_subscription(JointState, "/fx_states", InfoCallback(lambda d, _i: wire.append(d)),
+                             100, raw=True)
+    own = SingleThreadedExecutor(context=ros_context)
+    own.add_node(node)
     pub = node.create_publisher(JointState, "/fx_states", 10)
     clock = node.create_publisher(Clock, "/clock", 10)
     port = free_port()
@@ -229,10 +237,8 @@ def test_bridge_forwards_bytes_unchanged_and_follows_client_subscriptions(ros_co
             assert "/fx_states" not in bridge.subscribed  # nobody watches it yet
             sub = client.subscribe_topic("/fx_states")
             assert client.wait_for(bridge.watched, 10.0)
-            sent = []
             for k in range(30):
                 msg = pack_joint_state(["a", "b"], [k * 0.5, -1.0], stamp_ns=k * 1_000_000)
-                sent.append(serialize_message(msg))
                 pub.publish(msg)
                 clock.publish(Clock(clock=ns_to_stamp(k * 1_000_000)))
                 time.sleep(0.002)
@@ -241,9 +247,15 @@ def test_bridge_forwards_bytes_unchanged_and_follows_client_subscriptions(ros_co
             drops = bridge.dropped["/fx_states"]
             assert len(got) + drops == 30, (len(got), drops)
             assert len(got) >= 10
-            index = {payload: i for i, payload in enumerate(sent)}
-            assert all(p in index for _, p in got)  # byte for byte what was published
-            assert [log for log, _ in got] == [index[p] * 1_000_000 for _, p in got]
+            end = time.monotonic() + 10.0
+            while len(wire) < 30 and time.monotonic() < end:
+                own.spin_once(timeout_sec=0.05)
+            assert len(wire) == 30
+            assert all(p in wire for _, p in got)  # byte for byte what DDS delivered
+            for log, payload in got:
+                msg = deserialize_message(payload, JointState)
+                k = round(msg.position[0] / 0.5)
+                assert log == k * 1_000_000 == msg.header.stamp.nanosec  # log time = stamp
             assert client.wait_for(lambda: client.times and client.times[-1] == 29_000_000,
                                    5.0), client.times[-5:]
             client.vanish()
@@ -253,6 +265,7 @@ def test_bridge_forwards_bytes_unchanged_and_follows_client_subscriptions(ros_co
             assert "/fx_states" not in bridge.subscribed  # unwatched: unsubscribed again
             assert bridge.forwarded["/fx_states"] == len(got)
     finally:
+        own.shutdown(timeout_sec=1.0)
         node.destroy_node()
 
 

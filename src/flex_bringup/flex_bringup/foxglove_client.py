@@ -214,7 +214,7 @@ class FoxgloveClient:
         self.sock.settimeout(timeout)
         try:
             opcode, payload = self._read_frame()
-        except TimeoutError:
+        except (TimeoutError, BlockingIOError):  # nothing within the timeout (0: at once)
             return False
         if opcode == _TEXT:
             self._on_json(json.loads(payload.decode("utf-8")))
