@@ -152,9 +152,13 @@ def test_clients_that_vanish_or_ask_for_unknown_channels_change_nothing(live):
     assert len(recorded) == len(offline) == int(DURATION * 1000) + 1
     for key in ("stamps_ns", "x", "u_bar", "u_f", "u", "theta_d"):
         np.testing.assert_array_equal(recorded[key], offline[key], err_msg=key)
-    from flex_bringup.report import metrics, to_jsonable
+    from flex_bringup.report import metrics
 
-    assert summary["metrics"] == json.loads(json.dumps(to_jsonable(metrics(offline))))
+    want = metrics(offline)  # the summary's headline numbers (the NN norms are not in a bag)
+    for key in ("e{}_rms_rad", "e{}_peak_rad", "delta{}_peak_rad", "v{}_peak_m", "u{}_peak_Nm"):
+        for j in (1, 2):
+            got = summary["metrics"][key.format(j)]
+            assert got == pytest.approx(want[key.format(j)], rel=1e-12), key.format(j)
 
 
 def test_bag_play_serves_the_recording_with_sim_time(live):
