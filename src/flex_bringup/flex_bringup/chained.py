@@ -160,8 +160,10 @@ class ChainedStack:
         register its topic with the in-process recorder."""
         plant = nodes["plant"]
         taps = [(plant, n, n in _CONTROL) for n in ("state_pub", "clock_pub", "tip_pub",
-                                                      "tip1_pub", "marker_pub")]
-        taps += [(nodes["trajectory"], "pub", True)]
+                                                      "tip1_pub", "deflection_pub",
+                                                      "marker_pub")]
+        taps += [(nodes["trajectory"], "pub", True), (nodes["slow_controller"], "error_pub",
+                                                      False)]
         taps += [(nodes[n], "out_pub", True) for n in ("slow_controller", "fast_controller",
                                                        "torque_summer")]
         for node, attr, control in taps:
@@ -257,10 +259,11 @@ class ChainedStack:
             self.records_dropped += 1
 
     # ------------------------------------------------------------------ the loop
-    def _book(self, stamp, last):
-        """What the nodes' own step methods note per answer: last stamp, processed count
-        and (keep_history) the history rows; the chain's states into the objects now and
-        then (their diagnostics)."""
+    def _book(self, stamp, last, x):
+        """What the nodes' own step methods note per answer: last stamp, processed count,
+        the slow controller's monitored tracking error (its ``pack`` publishes it) and
+        (keep_history) the history rows; the chain's states into the objects now and then
+        (their diagnostics)."""
         nodes = self.nodes
         for name in NODES[1:]:
             node = nodes[name]
@@ -269,6 +272,11 @@ class ChainedStack:
         if not self.compiled:
             return  # the nodes' step methods ran (and noted) themselves
         k = stamp // self.plant.period_ns
+        slow = nodes["slow_controller"]
+        if k % slow._monitor_every == 0:  # e = θd − θ, ė on the measured link angles
+            ref = last[0]
+            m = self.plant.model.m
+            slow._monitored.append((stamp, ref.pos - x[0:2], ref.vel - x[4 + 2 * m:6 + 2 * m]))
         if k % SYNC_PERIODS == 0:
             self.chain.sync_back()
         if nodes["plant"].keep_history:
@@ -304,7 +312,7 @@ class ChainedStack:
             return
         self.chain_work.add(time.thread_time_ns() - c0)
         last = self.chain.last
-        self._book(stamp, last)
+        self._book(stamp, last, loop.sim.x)
         loop.on_command(stamp, u, now_ns)  # lockstep: steps and publishes the next state
         self._queue(states, stamp, last)
 
