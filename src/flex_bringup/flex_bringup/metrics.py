@@ -245,14 +245,7 @@ def manifold_series(samples, params: ArmParams | None = None):
     n = x.shape[0]
     u_bar = np.asarray(samples.get("u_bar", np.full((n, 2), np.nan)), float)
     half = x.shape[1] // 2
-    q_bar = np.full((n, 2 * m), np.nan)
-    d_bar = np.full((n, 2), np.nan)
-    for k in range(n):
-        ub = u_bar[k]
-        if not (math.isfinite(ub[0]) and math.isfinite(ub[1])):
-            continue
-        q_bar[k], d_bar[k] = man(x[k, :2], x[k, half:half + 2], ub)
-    return q_bar, d_bar
+    return man.series(x[:, :2], x[:, half:half + 2], u_bar)
 
 
 # ------------------------------------------------------------------------------------------

@@ -83,6 +83,28 @@ class Manifold:
         M = self.model.mass_matrix(theta, z)
         return M, self.model.bias(theta, z, theta_dot, z)
 
+    def series(self, theta, theta_dot, u_bar):
+        """(q̄ (N, n), δ̄ (N, 2) [rad]) of N rows of θ, θ̇ (N, 2) and ū (N, 2) [N m] (NaN
+        where ū is not finite): two compiled calls with the compiled plant, else
+        :meth:`__call__` row by row (the same expressions)."""
+        theta, theta_dot, u_bar = (np.ascontiguousarray(a, dtype=float).reshape(-1, 2)
+                                   for a in (theta, theta_dot, u_bar))
+        rows = theta.shape[0]
+        q_bar, delta_bar = np.empty((rows, self.n)), np.empty((rows, 2))
+        if self._arm is not None:
+            from .kernels import manifold_rows
+
+            M, h = self._arm.rigid_mass_bias_rows(theta, theta_dot)
+            manifold_rows(M, h, self._J, self._ks, np.ascontiguousarray(self._Kw_inv), u_bar,
+                          q_bar, delta_bar)
+            return q_bar, delta_bar
+        for r in range(rows):
+            if np.isfinite(u_bar[r]).all():
+                q_bar[r], delta_bar[r] = self(theta[r], theta_dot[r], u_bar[r])
+            else:
+                q_bar[r], delta_bar[r] = np.nan, np.nan
+        return q_bar, delta_bar
+
     def __call__(self, theta, theta_dot, u_bar):
         """(q̄ (n,), δ̄ (2,) [rad]) at the slow state and slow torque ū [N m]."""
         M, h = self._mass_bias(theta, theta_dot)

@@ -22,7 +22,7 @@ try:
 except ImportError:  # numba missing: the controllers use the numpy path of core
     njit = None
 
-__all__ = ["AVAILABLE", "fast_step", "fast_step_kernel"]
+__all__ = ["AVAILABLE", "fast_step", "fast_step_kernel", "manifold_rows"]
 
 
 def _fast_step(M, h, J, ks, Kw_inv, theta2, u_bar, q, m, delta, q_dot, delta_dot, grid, K,
@@ -101,10 +101,47 @@ def _fast_step(M, h, J, ks, Kw_inv, theta2, u_bar, q, m, delta, q_dot, delta_dot
     return u_f, x_new, x_f, nearest, ok
 
 
+def _manifold_rows(M, h, J, ks, Kw_inv, u_bar, q_bar, delta_bar):
+    """The quasi-steady manifold of N rows (``core.Manifold.__call__`` row by row) from
+    each row's M (N, nq, nq), h (N, nq) and ū (N, 2) into q̄ (N, n), δ̄ (N, 2); a row
+    whose ū is not finite gives NaN."""
+    n = Kw_inv.shape[0]
+    rhs = np.empty(n)
+    for r in range(M.shape[0]):
+        ub0 = u_bar[r, 0]
+        ub1 = u_bar[r, 1]
+        if not (math.isfinite(ub0) and math.isfinite(ub1)):
+            for i in range(n):
+                q_bar[r, i] = np.nan
+            delta_bar[r, 0] = np.nan
+            delta_bar[r, 1] = np.nan
+            continue
+        a = M[r, 0, 0] + J[0]
+        b = M[r, 0, 1]
+        c = M[r, 1, 0]
+        d = M[r, 1, 1] + J[1]
+        r0 = ub0 - h[r, 0]
+        r1 = ub1 - h[r, 1]
+        det = a * d - b * c
+        tdd0 = (d * r0 - b * r1) / det
+        tdd1 = (a * r1 - c * r0) / det
+        delta_bar[r, 0] = (ub0 - J[0] * tdd0) / ks[0]
+        delta_bar[r, 1] = (ub1 - J[1] * tdd1) / ks[1]
+        for i in range(n):
+            rhs[i] = -M[r, 2 + i, 0] * tdd0 - M[r, 2 + i, 1] * tdd1 - h[r, 2 + i]
+        for i in range(n):
+            v = 0.0
+            for j in range(n):
+                v += Kw_inv[i, j] * rhs[j]
+            q_bar[r, i] = v
+
+
 if njit is not None:
     _compiled = njit(cache=True, nogil=True, error_model="numpy")(_fast_step)
+    manifold_rows = njit(cache=True, nogil=True, error_model="numpy")(_manifold_rows)
 else:  # pragma: no cover - numba is a pinned dependency
     _compiled = None
+    manifold_rows = _manifold_rows
 
 AVAILABLE = _compiled is not None
 

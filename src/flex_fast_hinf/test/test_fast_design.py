@@ -318,3 +318,28 @@ def test_bad_input_names_the_field_and_changes_nothing(compiled):
         ctrl.step(state(), np.array([0.1, 0.0]), float("nan"))
     np.testing.assert_array_equal(ctrl.x_w, x_w)
     np.testing.assert_array_equal(ctrl.u_f, u_f)
+
+
+def test_manifold_series_equals_the_rows():
+    """Manifold.series (two compiled calls for a whole run, what the study's metrics use)
+    against Manifold.__call__ row by row, with NaN rows where ū is not finite."""
+    from flex_fast_hinf.core import Manifold
+    from flex_plant_sim.model import ArmModel
+
+    rng = np.random.default_rng(2)
+    n = 300
+    th, thd, ub = rng.uniform(-3, 3, (n, 2)), rng.uniform(-2, 2, (n, 2)), rng.normal(size=(n, 2))
+    ub[[5, 17], 1] = np.nan
+    for modes in (1, 2, 3):
+        model = ArmModel(ArmParams(modes=modes))
+        for compiled in (None, False):
+            man = Manifold(model, compiled=compiled)
+            q, d = man.series(th, thd, ub)
+            assert q.shape == (n, 2 * modes) and d.shape == (n, 2)
+            assert np.isnan(q[[5, 17]]).all() and np.isnan(d[[5, 17]]).all()
+            for r in range(n):
+                if r in (5, 17):
+                    continue
+                qr, dr = man(th[r], thd[r], ub[r])
+                np.testing.assert_allclose(q[r], qr, rtol=1e-13, atol=1e-16)
+                np.testing.assert_allclose(d[r], dr, rtol=1e-13, atol=1e-16)

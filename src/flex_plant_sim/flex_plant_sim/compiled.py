@@ -617,8 +617,26 @@ def manifold(p, theta, theta_dot, u_bar):
     return q_bar, delta_bar
 
 
+@_kernel
+def rigid_mass_bias_rows(p, theta, theta_dot):
+    """M (N, nq, nq) and h (N, nq) at the rigid states of N rows of θ, θ̇ (N, 2) (q, α and
+    their rates zero), as :func:`mass_bias` row by row."""
+    n_rows = theta.shape[0]
+    nq = 2 + 2 * int(p[0])
+    Ms = np.empty((n_rows, nq, nq))
+    hs = np.empty((n_rows, nq))
+    M, h, rows = _workspace(p)
+    for r in range(n_rows):
+        _mass_bias(p, _rigid_state(p, theta[r], theta_dot[r]), M, h, rows, True)
+        for i in range(nq):
+            hs[r, i] = h[i]
+            for j in range(nq):
+                Ms[r, i, j] = M[i, j]
+    return Ms, hs
+
+
 _KERNELS = (accel, zoh_rk4, mass_bias, energy, tip_deflections, link1_tip_position,
-            tip_position, all_finite, slow_terms, manifold)
+            tip_position, all_finite, slow_terms, manifold, rigid_mass_bias_rows)
 
 
 # ---------------------------------------------------------------------------- wrapper
@@ -695,6 +713,11 @@ class CompiledArm:
         return manifold(self.p, np.ascontiguousarray(theta, dtype=np.float64),
                         np.ascontiguousarray(theta_dot, dtype=np.float64),
                         np.ascontiguousarray(u_bar, dtype=np.float64))
+
+    def rigid_mass_bias_rows(self, theta, theta_dot) -> tuple[np.ndarray, np.ndarray]:
+        """M (N, nq, nq) and h (N, nq) at the rigid states of the rows of θ, θ̇ (N, 2)."""
+        return rigid_mass_bias_rows(self.p, np.ascontiguousarray(theta, dtype=np.float64),
+                                    np.ascontiguousarray(theta_dot, dtype=np.float64))
 
     def tip_deflections(self, x) -> np.ndarray:
         """Link tip deflections v_i(l) [m], shape (2,)."""
