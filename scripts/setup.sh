@@ -108,6 +108,8 @@ s.reset()
 s.step([0.1, 0.0], 1e-3)
 s.energy(), s.tip_deflections(), s.tip_position(), s.link1_tip_position()
 s.arm.mass_bias(s.x), s.arm.manifold(s.x[:2], s.x[:2], s.x[:2]), s.arm.slow_terms(s.x[:2], s.x[:2])
+from flex_fast_hinf.core import Manifold
+Manifold(s.model).series(np.zeros((2, 2)), np.zeros((2, 2)), np.ones((2, 2)))
 nn = NNController(seed=0, compiled=True)
 z = np.zeros(2)
 for _ in range(2):

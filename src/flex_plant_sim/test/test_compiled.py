@@ -270,6 +270,7 @@ _CACHE_PROBE = textwrap.dedent(
     arm.tip_deflections(x); arm.tip_position(x); arm.link1_tip_position(x)
     arm.all_finite(x)
     arm.slow_terms([0.1, 0.2], [0.0, 0.0]); arm.manifold([0.1, 0.2], [0.0, 0.0], [0.1, 0.0])
+    arm.rigid_mass_bias_rows([[0.1, 0.2]], [[0.0, 0.0]])
     t2 = time.perf_counter()
     print(json.dumps({"import_model_s": t1 - t0, "first_calls_s": t2 - t1,
                       "stats": CompiledArm.cache_stats()}))
