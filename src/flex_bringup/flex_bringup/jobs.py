@@ -187,13 +187,22 @@ def _names(node, here: list[str]) -> set[str]:
 
 @functools.cache
 def _imports(path: Path, module: str) -> tuple[frozenset, frozenset]:
-    """(names imported when the module is imported, names imported anywhere in it)."""
+    """(names imported when the module is imported, names imported anywhere in it or whose
+    source file it names)."""
     here = module.split(".") if path.name == "__init__.py" else module.split(".")[:-1]
     tree = ast.parse(path.read_bytes(), str(path))
     every: set[str] = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import | ast.ImportFrom):
             every |= _names(node, here)
+    # a source file beside the module that it loads by name ('x.py', e.g. through
+    # importlib.util.spec_from_file_location): part of its code as much as an import
+    pkg = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) \
+                and re.fullmatch(r"[A-Za-z_]\w*\.py", node.value) \
+                and (path.parent / node.value).is_file() and pkg:
+            every.add(f"{pkg}.{node.value[:-3]}")
     top: set[str] = set()
     todo = list(tree.body)
     while todo:  # what runs at import: the module body and class bodies, not functions
@@ -262,7 +271,8 @@ def code_version(fn: Callable) -> str:
 
     It covers the source of the function's module and of every module of the flexarm
     packages (:data:`PROJECT_PACKAGES`) that it reaches through import statements, at any
-    depth and also inside functions (read with ``ast``: nothing is imported), the versions
+    depth and also inside functions (read with ``ast``: nothing is imported), or whose file
+    a reached module names (``"chain_kernels.py"``, loaded from a copy), the versions
     of :data:`LIBRARIES` and Python's major.minor. Left out: modules that import ROS when
     imported (they cannot load in a ROS-free worker, so no job runs them) and this runner
     (it only carries the jobs). A parent package's ``__init__`` counts

@@ -132,6 +132,7 @@ def test_code_version_reads_the_sources_a_job_reaches(tmp_path, monkeypatch):
     names = {n for n, _ in J._closure(runs.__name__, None)}
     # the cores a study job runs ...
     assert {"flex_bringup.study.runs", "flex_bringup.closed_loop", "flex_bringup.metrics",
+            "flex_bringup.compiled_chain", "flex_bringup.chain_kernels",
             "flex_plant_sim.sim", "flex_plant_sim.compiled", "flex_slow_nn.core",
             "flex_fast_hinf.synthesis", "flex_trajectory.core"} <= names
     # ... and not the report writer, the runner, nor anything that imports ROS
