@@ -97,9 +97,9 @@ ROS_PREFIXES = ("rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "se
                 "geometry_msgs", "trajectory_msgs", "diagnostic_msgs", "rosgraph_msgs",
                 "visualization_msgs", "std_srvs", "rosidl", "ament_index_python", "rosbag2")
 #: Wall time of one unit of job cost on one worker when the cache has no history: the
-#: study's costs are control periods (0.15-0.35 ms each on this project's 2-core machine
-#: with the Python loop, the analyses alike).
-DEFAULT_SECONDS_PER_COST = 2.5e-4
+#: study's costs are control periods (10-60 µs each with the compiled offline loop on this
+#: project's 2-core machine; 0.15-0.35 ms with the Python loop before it).
+DEFAULT_SECONDS_PER_COST = 2.0e-5
 #: Seconds to wait for a Dask scheduler to answer.
 CONNECT_TIMEOUT_S = 5.0
 
