@@ -173,8 +173,10 @@ def _module_file(name: str) -> Path | None:
 
 
 def _names(node, here: list[str]) -> set[str]:
-    """Absolute names one import statement names (``from X import a`` also names ``X.a``,
-    which may be a module); relative imports resolved from the package ``here``."""
+    """Absolute names one import statement names; relative imports resolved from the
+    package ``here``. ``from X import a`` names ``X.a`` when that is a module of ours, and
+    ``X`` itself only when something is taken from it (``from . import sub`` runs the
+    package's ``__init__`` but uses none of it)."""
     if isinstance(node, ast.Import):
         return {a.name for a in node.names}
     if node.level:
@@ -182,7 +184,10 @@ def _names(node, here: list[str]) -> set[str]:
         name = f"{base}.{node.module}" if node.module else base
     else:
         name = node.module or ""
-    return {name} | {f"{name}.{a.name}" for a in node.names}
+    subs = {f"{name}.{a.name}" for a in node.names}
+    ours = name.split(".")[0] in PROJECT_PACKAGES
+    modules = {m for m in subs if ours and _module_file(m) is not None}
+    return modules | ({name} if len(modules) < len(subs) or not ours else set())
 
 
 @functools.cache

@@ -3,6 +3,7 @@ job and its code version, the result cache, estimates and progress."""
 
 import json
 import math
+import os
 import subprocess
 import sys
 import time
@@ -262,23 +263,26 @@ def test_the_default_pool_imports_no_dask(tmp_path):
 
 
 def test_sigterm_stops_a_plan_like_ctrl_c_and_ends_the_pool(tmp_path):
+    (tmp_path / "slow_jobs.py").write_text(
+        "import time\n\n\ndef nap(job):\n    time.sleep(job['s'])\n    return {}\n")
     code = (
         "import multiprocessing, sys, time\n"
-        "from flex_bringup import jobs, report\n"
-        "plan = [report.make_job('sclc', 'tuned', 60.0) for _ in range(3)]\n"
+        "import slow_jobs\n"
+        "from flex_bringup import jobs\n"
         "t0 = time.monotonic()\n"
         "try:\n"
-        "    jobs.run_jobs(report.run_case, plan, workers=2, progress=False)\n"
+        "    jobs.run_jobs(slow_jobs.nap, [dict(s=60.0)] * 3, workers=2, progress=False)\n"
         "except KeyboardInterrupt:\n"
         "    print('interrupted', len(multiprocessing.active_children()),\n"
         "          round(time.monotonic() - t0))\n"
     )
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, cwd=tmp_path)
-    time.sleep(8.0)  # imports, the pool started, both workers inside a 60 s run
+                         stderr=subprocess.PIPE, text=True, cwd=tmp_path,
+                         env=dict(os.environ, PYTHONPATH=str(tmp_path)))
+    time.sleep(6.0)  # imports, the pool started, both workers inside a 60 s job
     p.terminate()
     out, err = p.communicate(timeout=60)
     assert p.returncode == 0, err
     word, children, seconds = out.split()
     assert word == "interrupted" and children == "0"  # no worker left behind
-    assert int(seconds) < 30  # it did not wait for the runs
+    assert int(seconds) < 30  # it did not wait for the jobs

@@ -45,19 +45,19 @@ def _plan(P: dict, scenarios: dict | None = None) -> list[dict]:
     cfg = _by_name()
     jobs: list[dict] = []
     norms = ["e", "w_norm", "v_norm", "f_hat", "u_bar", "u"]
-    # analyses (cost in step-equivalents of ~2.5 ms)
+    # analyses (cost in control periods of the compiled loop, ~20 µs: what each took)
     for g in ("paper", "paper_all_states", "paper_physical", "tuned"):
         jobs.append(_analysis_job("design", f"design_{g}", gains=g, n_grid=P["n_grid"]) |
-                    dict(cost=2000 * P["n_grid"] / 13, section="design", key=g))
-    jobs.append(_analysis_job("mapping_check", "mapping") | dict(cost=2000, section="mapping"))
+                    dict(cost=50000 * P["n_grid"] / 13, section="design", key=g))
+    jobs.append(_analysis_job("mapping_check", "mapping") | dict(cost=8000, section="mapping"))
     jobs.append(_analysis_job("sensor_margins", "sensor", fast_sets=P["sensor_fast"])
-                | dict(cost=8000 * len(P["sensor_fast"]), section="sensor"))
+                | dict(cost=120000 * len(P["sensor_fast"]), section="sensor"))
     jobs.append(_analysis_job("sensor_curves", "sensor_curves") | dict(cost=12000,
                                                                        section="curves"))
     pole_names = [n for n in (*P["claims"], "sclc") if n not in ("paper", "paper_all_states")]
     jobs.append(_analysis_job("config_poles", "poles", names=pole_names,
                               scan=P["pole_scan"])
-                | dict(cost=2000 * len(pole_names) * len(P["pole_scan"]), section="poles"))
+                | dict(cost=7000 * len(pole_names) * len(P["pole_scan"]), section="poles"))
     # divergence timing of the paper's gains at several periods (faithful H∞, and the
     # literal physical-time one the audit ran)
     for fast in ("paper", "paper_physical"):
