@@ -274,7 +274,7 @@ def load_bag(path, params=None):
 
 
 def study(out_dir, *, quick: bool = False, jobs: int | None = None,
-          progress: bool = False) -> dict:
+          progress: bool = False, scheduler: str | None = None, cache=True) -> dict:
     """Run the study of the paper (``flexarm study``) and return ``study.json``'s content.
 
     Parameters
@@ -282,12 +282,17 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     out_dir : path
         Where ``study.json``, ``study.md`` and the figures go (created if missing).
     quick : bool
-        The reduced plan (44 runs, about 3.5 min on 2 cores; the full plan is 238 runs,
-        about 15 min), same schema.
+        The reduced plan (44 runs), same schema; the full plan has 2138 (a 1000-plant Monte
+        Carlo).
     jobs : int, optional
         Worker processes (default: every core; 1 runs in this process).
     progress : bool
         Progress on stderr.
+    scheduler : str, optional
+        Run on Dask: ``tcp://HOST:PORT`` or ``local:N`` (README, "On a cluster").
+    cache : bool or path
+        The result cache (True: ``out_dir/cache``; False: run everything); a rerun runs only
+        what is missing.
 
     Returns
     -------
@@ -304,4 +309,5 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
 
     from .study import study as run
 
-    return run(out_dir, quick=quick, jobs=jobs or os.cpu_count(), progress=progress)
+    return run(out_dir, quick=quick, jobs=jobs or os.cpu_count(), progress=progress,
+               scheduler=scheduler, cache=cache)
