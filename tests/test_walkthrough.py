@@ -111,13 +111,17 @@ def test_a_second_terminal_sees_the_running_stack(tmp_path):
         assert proc.wait(timeout=60) == 130
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         rate = hz["published_hz"]
+        # The chained loop sends joint_states at its publish_rate (100 Hz in realtime), one
+        # period in publish_rate / loop rate (the bag gets every period).
+        share = plant["chained"]["publish_rate_hz"] * 1e-3  # of the 1 kHz loop
+        expected = plant["steps_per_s"] * share
         print(f"hz: published {rate:.1f}/s (received {hz['rate_hz']:.1f}/s, missed "
-              f"{hz['missed']} of {hz['published']}) vs the plant's {plant['steps_per_s']:.1f} "
-              "steps/s over the whole run")
+              f"{hz['missed']} of {hz['published']}) vs {expected:.1f}/s expected: the plant's "
+              f"{plant['steps_per_s']:.1f} steps/s over the whole run, {share:g} of them sent")
         # On 2 cores the observer slows what it observes: while hz receives, the real-time
         # plant ran at ~300-360 steps/s against a 590-650 average over the run (measured),
         # so the run's average bounds the window's rate only loosely.
-        assert 0.3 * plant["steps_per_s"] <= rate <= 1.5 * plant["steps_per_s"]
+        assert 0.3 * expected <= rate <= 1.5 * expected
         assert hz["rate_hz"] <= rate * 1.1 and hz["messages"] > 100
     finally:
         if proc.poll() is None:

@@ -29,6 +29,7 @@ ENTRY_POINTS = {
         "flexarm": "flex_bringup.cli:main",
         "composed_stack": "flex_bringup.stack:main",
         "chained_stack": "flex_bringup.chained:main",
+        "foxglove_bridge": "flex_bringup.foxglove_bridge:main",
     },
 }
 PACKAGES = sorted(ENTRY_POINTS)

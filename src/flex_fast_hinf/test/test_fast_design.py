@@ -49,9 +49,14 @@ def test_tuned_hinf_design_checks_at_every_scheduled_theta2(tuned_controller):
 def test_lqr_design_is_the_riccati_optimum_applied_as_u_equals_k_x():
     """Closed-loop facts of the LQR design, independent of how it was computed: with the
     Riccati solution P (scipy's solver here), K = −R⁻¹BᵀP (the u = K x convention), A + BK
-    is Hurwitz, and the cost xᵀPx is what the closed loop accumulates from x(0)."""
-    from scipy.integrate import solve_ivp
-    from scipy.linalg import solve_continuous_are
+    is Hurwitz, and the cost xᵀPx is what the closed loop accumulates from x(0).
+
+    The accumulated cost is integrated exactly: over a short h (|λ|max h ≤ 0.25) the state
+    map Φ = e^{A_cl h} and the cost matrix S = ∫₀^h e^{A_clᵀs} Q_K e^{A_cl s} ds come from
+    one matrix exponential (Van Loan), and the horizon is doubled, S ← S + Φᵀ S Φ,
+    Φ ← Φ², until it spans 20 time constants of the slowest pole (a Radau integration of
+    the same quantity took a minute; this takes milliseconds)."""
+    from scipy.linalg import expm, solve_continuous_are
 
     w = LQRWeights()
     for theta2 in (0.3, 2.0):
@@ -68,12 +73,19 @@ def test_lqr_design_is_the_riccati_optimum_applied_as_u_equals_k_x():
         x0 = np.r_[1e-3, -1e-3, 2e-3, 0.0, 0.0, 0.0, 0.0, 0.0]
         Qk = Q + d.K.T @ R @ d.K
 
-        def f(t, y, Acl=Acl, Qk=Qk):
-            return np.r_[Acl @ y[:8], y[:8] @ Qk @ y[:8]]
-
-        tau = 20.0 / np.abs(np.linalg.eigvals(Acl).real).min()
-        sol = solve_ivp(f, (0, tau), np.r_[x0, 0.0], method="Radau", rtol=1e-10, atol=1e-16)
-        assert sol.y[8, -1] == pytest.approx(x0 @ P @ x0, rel=1e-4)
+        lam = np.linalg.eigvals(Acl)
+        tau = 20.0 / np.abs(lam.real).min()
+        h = 0.25 / np.abs(lam).max()
+        vl = np.zeros((16, 16))
+        vl[:8, :8], vl[:8, 8:], vl[8:, 8:] = -Acl.T, Qk, Acl
+        E = expm(vl * h)
+        Phi = E[8:, 8:]
+        S = Phi.T @ E[:8, 8:]
+        while h < tau:
+            S = S + Phi.T @ S @ Phi
+            Phi = Phi @ Phi
+            h *= 2.0
+        assert x0 @ S @ x0 == pytest.approx(x0 @ P @ x0, rel=1e-4)
 
 
 def test_schedule_interpolates_and_folds():
