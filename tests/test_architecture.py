@@ -36,7 +36,7 @@ ROS_MODULES = {
     "flex_slow_nn": {"node"},
     "flex_fast_hinf": {"node"},
 }
-MSGS_UTIL_ROS_FREE = {"names", "stats", "summer"}
+MSGS_UTIL_ROS_FREE = {"errors", "names", "stats", "summer", "wire"}
 #: What a ROS-free core may import from flex_msgs_util (itself ROS-free).
 ROS_FREE_SHARED = {f"flex_msgs_util.{m}" for m in MSGS_UTIL_ROS_FREE}
 ROS_PREFIXES = ("rclpy", "rcl_interfaces", "builtin_interfaces", "std_msgs", "sensor_msgs",

@@ -36,6 +36,8 @@ import yaml
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState
 
+from .errors import MessageError
+
 __all__ = [
     "JOINT_STATE_FIELDS",
     "MessageError",
@@ -62,13 +64,6 @@ _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 _NAME_RE = re.compile(r"^[A-Za-z][A-Za-z0-9_]*$")
 #: Separator rosbag2 puts between the sections of a full message definition.
 DEFINITION_SEPARATOR = "=" * 80
-
-
-class MessageError(ValueError):
-    """A message (or an argument used to build one) is malformed.
-
-    The text names the offending field, joint or type.
-    """
 
 
 # --------------------------------------------------------------------------- JointState

@@ -11,11 +11,16 @@ def serialize(msg):
     """CDR-serialize a message with ``rclpy.serialization``, trimmed to its exact length.
 
     ``rclpy.serialization.serialize_message`` (rmw_fastrtps, Jazzy) returns a buffer of the
-    *estimated* size, which for some types (e.g. ``trajectory_msgs/JointTrajectory``) is up
-    to 7 bytes longer than the CDR data, with uninitialised trailing bytes. ROS readers
-    ignore them but ``rosbags`` rejects the message ("CDR message size mismatch"), and what
-    a subscription receives is the exact length. The true end is the shortest prefix that
-    still deserializes (found by bisection over the last 8 lengths).
+    *estimated* size, which for some types is longer than the CDR data, with uninitialised
+    trailing bytes (``trajectory_msgs/JointTrajectory``: 4 more; a ``sensor_msgs/JointState``
+    with only ``effort``: 8 more). ROS readers ignore them but ``rosbags`` rejects the message
+    ("CDR message size mismatch"), and what a subscription receives is the exact length.
+
+    The true end is the shortest prefix that deserializes to the same message. "Deserializes"
+    alone is not enough: a prefix cut right after a sequence length can deserialize without
+    an error into another message (rclpy prints "sequence size exceeds remaining buffer").
+    One check when the buffer is exact, else a bisection. A message that does not equal
+    itself (a NaN) is trimmed to the shortest of the last 8 lengths that deserializes.
 
     Returns
     -------
@@ -25,24 +30,26 @@ def serialize(msg):
 
     raw = serialize_message(msg)
     cls = type(msg)
+    comparable = msg == msg
 
     def ok(k):
         try:
-            deserialize_message(raw[:k], cls)
+            back = deserialize_message(raw[:k], cls)
         except Exception:  # noqa: BLE001 - rclpy raises RMWError (not exported) when short
             return False
-        return True
+        return back == msg if comparable else True
 
-    lo, hi = max(4, len(raw) - 7), len(raw)  # raw[:hi] deserializes
-    if not ok(lo):
-        while hi - lo > 1:  # invariant: raw[:lo] fails, raw[:hi] works
-            mid = (lo + hi) // 2
-            if ok(mid):
-                hi = mid
-            else:
-                lo = mid
-        return raw[:hi]
-    return raw[:lo]
+    if not ok(len(raw) - 1):
+        return raw
+    # invariant: raw[:lo] is too short, raw[:hi] is the message
+    lo, hi = (3 if comparable else max(3, len(raw) - 9)), len(raw) - 1
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if ok(mid):
+            hi = mid
+        else:
+            lo = mid
+    return raw[:hi]
 
 
 # XCDR1 encapsulation identifiers (the first 2 bytes of every serialized ROS 2 message):
