@@ -6,7 +6,9 @@ offline loop uses): ``hinf`` (SNHC: scheduled H∞ state feedback), ``lqr`` (SCL
 answers each stamp exactly once with ``fast_torque`` (sensor_msgs/JointState, names
 ``joint1``, ``joint2``, effort = u_f [N m]) stamped like the state; a repeated ū_k (the plant
 resent state k and the slow controller answered it again) republishes the cached u_f,k.
-The plant state is rebuilt by name; dt = control_period. Diagnostics carry ``gamma``, the
+The plant state is rebuilt by name; dt = control_period. The inputs arrive and
+``fast_torque`` leaves as serialized CDR (:mod:`flex_msgs_util.wire`; the topics stay
+typed). Diagnostics carry ``gamma``, the
 γ of the H∞ design in use (NaN for LQR).
 """
 
@@ -20,12 +22,12 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from flex_msgs_util.msgs import pack_joint_state, unpack_torque
-from flex_msgs_util.names import FAST_CONTROLLERS, GAIN_SETS, JOINTS
+from flex_msgs_util.names import FAST_CONTROLLERS, GAIN_SETS
 from flex_msgs_util.node import PairingNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
-from flex_plant_sim.interface import ARM_PARAMS, arm_state_from_msg, load_arm
+from flex_msgs_util.wire import torque_layout, torque_reader
+from flex_plant_sim.interface import ARM_PARAMS, load_arm, state_reader
 from flex_plant_sim.types import ArmState, state_slices
 
 from .core import make_fast_controller
@@ -55,6 +57,9 @@ class FastControllerNode(PairingNode):
         self.controller.reset()
         self.warm_up("the fast controller", self._warm_step)
         self._init_pairing()
+        self._state_reader = state_reader(self.arm.modes)
+        self._slow_reader = torque_reader()
+        self._layout = torque_layout()
         self.out_pub = self.create_publisher(JointState, "fast_torque", control_qos())
         self.add_paired_input("state", "joint_states", JointState, self._state,
                               from_plant=True)
@@ -70,12 +75,11 @@ class FastControllerNode(PairingNode):
         copy.deepcopy(self.controller).step(ArmState.from_vector(x, self.arm.modes),
                                             np.array([0.1, 0.0]), self.control_period)
 
-    def _state(self, msg, _stamp_ns):
-        return arm_state_from_msg(msg, self.arm.modes)
+    def _state(self, data, _stamp_ns):
+        return ArmState.from_vector(self._state_reader.read(data)[1], self.arm.modes)
 
-    @staticmethod
-    def _slow(msg, _stamp_ns):
-        return unpack_torque(msg)[1]
+    def _slow(self, data, _stamp_ns):
+        return self._slow_reader.read(data)[1]
 
     def step(self, stamp_ns, state, u_bar):
         """The core call: u_f [N m] for one stamp (recorded with keep_history)."""
@@ -85,9 +89,9 @@ class FastControllerNode(PairingNode):
                                  "gamma": float(getattr(self.controller, "gamma", math.nan))})
         return u_f
 
-    def pack(self, stamp_ns, u_f) -> JointState:
-        """The ``fast_torque`` message of u_f."""
-        return pack_joint_state(JOINTS, effort=u_f, stamp_ns=stamp_ns)
+    def pack(self, stamp_ns, u_f) -> bytes:
+        """The ``fast_torque`` message of u_f (serialized)."""
+        return self._layout.encode(stamp_ns, u_f)
 
     def compute(self, stamp_ns, state, u_bar):
         return self.pack(stamp_ns, self.step(stamp_ns, state, u_bar))

@@ -39,6 +39,7 @@ from .names import EXECUTORS, MODES, PRODUCERS
 from .params import ConfigError, ParamSpec, check_choice
 from .qos import subscription_qos
 from .stats import DurationStats
+from .wire import read_stamp
 
 __all__ = [
     "COMMON_PARAMS",
@@ -514,13 +515,16 @@ class FlexNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def add_input(self, topic: str, msg_type, callback, *, from_plant: bool = False,
-                  keep_all_arrivals: bool = False, info: bool = False):
+                  keep_all_arrivals: bool = False, info: bool = False, raw: bool = False):
         """Subscribe to a control input, guarded by the ``source.<topic>`` authority.
 
         ``callback(msg)`` (``callback(msg, info)`` with ``info``) runs only for accepted
-        messages; refused ones are counted and logged. Inputs not fed by the plant are
-        watched until matched; the node then logs ``inputs connected`` (the run script
-        waits for that line before it starts the plant).
+        messages; refused ones are counted and logged. With ``raw`` the subscription is
+        raw: ``msg`` is the serialized CDR (``bytes``, decoded with
+        :mod:`flex_msgs_util.wire`); the subscription keeps its type, so the graph, the
+        publisher count of the authority and every tool see the same type. Inputs not fed
+        by the plant are watched until matched; the node then logs ``inputs connected``
+        (the run script waits for that line before it starts the plant).
         """
         allowed = self.p(f"source.{topic}") if f"source.{topic}" in self._specs else ""
         holder = {}
@@ -534,7 +538,7 @@ class FlexNode(Node):
 
         cb = InfoCallback(guarded) if info else guarded
         sub = self.create_subscription(msg_type, topic, cb,
-                                       self.sub_qos(keep_all_arrivals))
+                                       self.sub_qos(keep_all_arrivals), raw=raw)
         holder["guard"] = self._source_guards[topic] = SourceGuard(self, sub, topic, allowed)
         self._inputs.append((topic, sub, from_plant))
         if self._inputs_timer is None:
@@ -654,21 +658,27 @@ class PairingNode(FlexNode):
     primary: str = ""
 
     def _init_pairing(self):
+        self._slot_types = {}
         self.matcher = StampMatcher(self.slots)
         self.compute_stats = DurationStats()
 
     def add_paired_input(self, slot, topic, msg_type, parse, *, from_plant=False):
-        """Subscribe ``topic`` as the input ``slot``; ``parse(msg, stamp_ns)`` -> value."""
+        """Subscribe ``topic`` (raw) as the input ``slot``; ``parse(data, stamp_ns)`` ->
+        value, with ``data`` the serialized message (``bytes``)."""
+        self._slot_types[slot] = msg_type.__name__
         if self.chained:
             return None
         return self.add_input(topic, msg_type, lambda m: self.receive(slot, m, parse),
-                              from_plant=from_plant)
+                              from_plant=from_plant, raw=True)
 
     def receive(self, slot, msg, parse):
-        """Handle one input message: dedupe, parse (reject on error), pair, answer."""
+        """Handle one input message (serialized ``bytes``, or a typed message): dedupe,
+        parse (reject on error), pair, answer."""
         t_in = time.monotonic_ns()
         try:
-            stamp_ns = stamp_to_ns(msg.header.stamp)
+            stamp_ns = (read_stamp(msg, self._slot_types.get(slot, "message"))
+                        if isinstance(msg, bytes)
+                        else stamp_to_ns(msg.header.stamp))
         except MessageError as exc:
             self.reject(f"{slot}: {exc}")
             return

@@ -5,8 +5,10 @@ Subscribes ``slow_torque`` (ū) and ``fast_torque`` (u_f), pairs them by header 
 stamps buffered per input, each stamp answered once) and publishes ``torque_cmd``
 (sensor_msgs/JointState, names ``joint1``, ``joint2``, effort = u [N m]) with that stamp,
 the stamp of the plant state the command answers. A repeated u_f,k (the plant resent state
-k) republishes the cached command. Malformed inputs are rejected and counted; inputs from
-any node but ``source.slow_torque`` / ``source.fast_torque`` are refused and counted.
+k) republishes the cached command. Inputs arrive and the command leaves as serialized CDR
+(:mod:`flex_msgs_util.wire`; the topics stay typed), read by joint name. Malformed inputs
+are rejected and counted; inputs from any node but ``source.slow_torque`` /
+``source.fast_torque`` are refused and counted.
 """
 
 from __future__ import annotations
@@ -16,12 +18,11 @@ import sys
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from .msgs import pack_joint_state, unpack_torque
-from .names import JOINTS
 from .node import PairingNode, run_node, source_param
 from .params import ParamSpec
 from .qos import control_qos
 from .summer import TorqueSummer
+from .wire import torque_layout, torque_reader
 
 __all__ = ["TorqueSummerNode", "main"]
 
@@ -46,14 +47,13 @@ class TorqueSummerNode(PairingNode):
         limit = self.p("torque_limit")
         self.summer = TorqueSummer(limit or None)
         self._init_pairing()
+        self._layout = torque_layout()
         self.out_pub = self.create_publisher(JointState, "torque_cmd", control_qos())
-        self.add_paired_input("slow", "slow_torque", JointState, self._torque)
-        self.add_paired_input("fast", "fast_torque", JointState, self._torque)
+        for slot, topic in (("slow", "slow_torque"), ("fast", "fast_torque")):
+            reader = torque_reader()  # one per input: each learns its publisher's layout
+            self.add_paired_input(slot, topic, JointState,
+                                  lambda data, _stamp, r=reader: r.read(data)[1])
         self.get_logger().info(f"ready: {self.mode}, torque limit {limit:g} N m")
-
-    @staticmethod
-    def _torque(msg, _stamp_ns):
-        return unpack_torque(msg)[1]
 
     def step(self, stamp_ns, u_bar, u_f):
         """The core call: u [N m] for one stamp (recorded with ``keep_history``)."""
@@ -62,9 +62,9 @@ class TorqueSummerNode(PairingNode):
             self.history.append({"stamp": stamp_ns, "u": u.copy()})
         return u
 
-    def pack(self, stamp_ns, u) -> JointState:
-        """The ``torque_cmd`` message of u."""
-        return pack_joint_state(JOINTS, effort=u, stamp_ns=stamp_ns)
+    def pack(self, stamp_ns, u) -> bytes:
+        """The ``torque_cmd`` message of u (serialized)."""
+        return self._layout.encode(stamp_ns, u)
 
     def compute(self, stamp_ns, u_bar, u_f):
         return self.pack(stamp_ns, self.step(stamp_ns, u_bar, u_f))

@@ -53,6 +53,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .errors import MessageError
+from .names import JOINTS
 
 __all__ = [
     "JOINT_STATE_FIELDS",
@@ -67,6 +68,8 @@ __all__ = [
     "decode_joint_state",
     "decode_joint_trajectory",
     "read_stamp",
+    "torque_layout",
+    "torque_reader",
 ]
 
 #: The per-joint float64 sequences of ``sensor_msgs/JointState``, in wire order.
@@ -718,3 +721,19 @@ class TrajectoryLayout(_Template):
         """
         return self._encode(stamp_ns, (positions, velocities, accelerations), self.fields,
                             len(self.names))
+
+
+# --------------------------------------------------------------------------- the stack's
+
+
+def torque_layout() -> JointStateLayout:
+    """The layout of ``slow_torque``, ``fast_torque`` and ``torque_cmd``: names ``joint1``,
+    ``joint2``, effort = torque [N m], position and velocity empty (one per publisher)."""
+    return JointStateLayout(JOINTS, ("effort",))
+
+
+def torque_reader() -> JointStateReader:
+    """A reader of a torque message: the effort [N m] of ``joint1``, ``joint2``, which must be
+    exactly the message's joints (any order); one per subscription (each learns its
+    publisher's layout)."""
+    return JointStateReader([("effort", JOINTS)], exact=JOINTS)

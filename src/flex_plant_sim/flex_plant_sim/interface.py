@@ -8,7 +8,11 @@ and the arm-parameter parameters every node that needs the model declares.
   over the period that ended at this state [N m];
 * ``link{i}_mode{j}``: q_ij, q̇_ij, effort 0.
 
-Consumers read it by joint name (any order, extra joints allowed).
+Consumers read it by joint name (any order, extra joints allowed). On the control path it
+travels serialized: :meth:`StatePacker.encode` writes the bytes from a preassembled layout
+and :func:`state_reader` reads the state vector out of any valid JointState
+(:mod:`flex_msgs_util.wire`); :meth:`StatePacker.pack` and :func:`state_vector_from_msg`
+are the typed equivalents (tools, bags, tests).
 """
 
 from __future__ import annotations
@@ -26,12 +30,13 @@ from flex_msgs_util.names import (
 )
 from flex_msgs_util.node import source_param
 from flex_msgs_util.params import ParamSpec
+from flex_msgs_util.wire import JointStateLayout, JointStateReader
 
 from .params import ArmParams, load_params
 from .types import ArmState, state_slices
 
 __all__ = ["ARM_PARAMS", "PLANT_PARAMS", "StatePacker", "arm_state_from_msg", "load_arm",
-           "point_stamped", "state_vector_from_msg"]
+           "point_stamped", "state_reader", "state_vector_from_msg"]
 
 #: The parameters of every node that uses the arm model.
 ARM_PARAMS = (
@@ -102,7 +107,12 @@ def load_arm(node) -> ArmParams:
 
 
 class StatePacker:
-    """Packs plant state vectors into ``joint_states`` messages (indices computed once)."""
+    """Packs plant state vectors into ``joint_states`` messages (indices computed once).
+
+    :meth:`encode` gives the serialized message (a preassembled layout: not thread-safe,
+    one packer per publishing thread), :meth:`pack` the typed one; both carry the same
+    values.
+    """
 
     def __init__(self, modes: int, k_s: float):
         sl = state_slices(modes)
@@ -112,6 +122,27 @@ class StatePacker:
         self._vel = self._pos + sl["theta_dot"].start
         self._n_modal = 2 * modes
         self._k_s = float(k_s)
+        n = len(self.names)
+        self.layout = JointStateLayout(self.names)
+        # [position | velocity | effort] of every joint, in wire order: one gather from x
+        self._gather = np.concatenate([self._pos, self._vel])
+        self._flat = np.zeros(3 * n)
+        self._n = n
+
+    def encode(self, x, u_applied, stamp_ns: int) -> bytes:
+        """The serialized ``joint_states`` of state ``x`` with the applied torque [N m].
+
+        Raises
+        ------
+        flex_msgs_util.msgs.MessageError
+            A non-finite value (named) or a bad stamp.
+        """
+        x = np.asarray(x, dtype=float)
+        n, flat = self._n, self._flat
+        flat[:2 * n] = x[self._gather]
+        flat[2 * n:2 * n + 2] = self._k_s * (x[self._pos[2:4]] - x[:2])
+        flat[2 * n + 2:2 * n + 4] = u_applied  # the modal efforts stay 0
+        return self.layout.encode_flat(stamp_ns, flat)
 
     def pack(self, x, u_applied, stamp_ns: int):
         """The ``joint_states`` message of state ``x`` with the applied torque [N m]."""
@@ -120,6 +151,15 @@ class StatePacker:
                                  np.asarray(u_applied, float), np.zeros(self._n_modal)])
         return pack_joint_state(self.names, x[self._pos], x[self._vel], effort,
                                 stamp_ns=stamp_ns)
+
+
+def state_reader(modes: int) -> JointStateReader:
+    """A reader of serialized ``joint_states``: ``read(data)`` -> ``(stamp_ns, x)`` with
+    ``x`` the plant state vector (layout of :func:`state_slices`), read by name (any order,
+    extra joints allowed; a joint missing, wrong lengths or a non-finite value raise a
+    named MessageError). One per subscription."""
+    order = [*JOINTS, *modal_joint_names(modes), *rotor_joint_names()]
+    return JointStateReader([("position", order), ("velocity", order)])
 
 
 def state_vector_from_msg(msg, modes: int) -> np.ndarray:

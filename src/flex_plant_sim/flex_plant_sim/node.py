@@ -3,7 +3,8 @@
 It wires :class:`flex_plant_sim.loop.PlantLoop` (timing modes, handshake, resend, stall,
 watchdog, motor limits, envelope) to ROS: the ``torque_cmd`` subscription feeds
 ``on_command``, a steady timer feeds ``tick``, the graph feeds the handshake, and the loop's
-sink publishes ``joint_states`` (layout: :mod:`flex_plant_sim.interface`), ``/clock`` and
+sink publishes ``joint_states`` (layout: :mod:`flex_plant_sim.interface`; sent and
+``torque_cmd`` received as serialized CDR, :mod:`flex_msgs_util.wire`), ``/clock`` and
 the monitoring topics ``tip`` and ``link1_tip`` (geometry_msgs/PointStamped, frame
 ``base`` [m]) and ``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
 
@@ -30,7 +31,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
-from flex_msgs_util.msgs import ns_to_stamp, unpack_torque
+from flex_msgs_util.msgs import ns_to_stamp
 from flex_msgs_util.names import NODES
 from flex_msgs_util.node import (
     EXIT,
@@ -40,6 +41,7 @@ from flex_msgs_util.node import (
     run_node,
 )
 from flex_msgs_util.qos import CLOCK_QOS, MONITOR_QOS, control_qos
+from flex_msgs_util.wire import torque_reader
 
 from .envelope import Envelope
 from .interface import PLANT_PARAMS, StatePacker, load_arm, point_stamped
@@ -96,8 +98,9 @@ class PlantNode(FlexNode):
         self.peers = PeerWatch(NODES, self.get_name())
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
         if not self.chained:
+            self._cmd_reader = torque_reader()
             self.cmd_sub = self.add_input("torque_cmd", JointState, self._on_command,
-                                          keep_all_arrivals=True)
+                                          keep_all_arrivals=True, raw=True)
             self._supervisor = self.create_timer(0.05, self._supervise, clock=self.steady)
             self._ticker = None
         backend = getattr(self.sim, "backend", "numpy")
@@ -110,9 +113,9 @@ class PlantNode(FlexNode):
         """The loop's clock: steady time [ns]."""
         return time.monotonic_ns()
 
-    def _on_command(self, msg):
+    def _on_command(self, data):
         try:
-            stamp_ns, u = unpack_torque(msg)
+            stamp_ns, u = self._cmd_reader.read(data)
         except ValueError as exc:
             self.reject(f"torque_cmd: {exc}")
             return
@@ -166,8 +169,9 @@ class PlantNode(FlexNode):
             self.emit_state(k, stamp_ns, x, u_applied, resend)
 
     def emit_state(self, k, stamp_ns, x, u_applied, resend=False):
-        """Pack and publish state k: joint_states, and /clock and the tips when due."""
-        self.state_pub.publish(self.packer.pack(x, u_applied, stamp_ns))
+        """Pack and publish state k: joint_states (serialized), and /clock and the tips when
+        due."""
+        self.state_pub.publish(self.packer.encode(x, u_applied, stamp_ns))
         if resend:
             return
         if k % self._clock_every == 0:

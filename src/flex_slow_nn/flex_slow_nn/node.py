@@ -8,7 +8,8 @@ buffered per input) and answers each stamp exactly once with ``slow_torque``
 state; a repeated state (the plant's resend) republishes the cached ū without stepping the
 controller again (its weights advance once per period). The controller is stepped with
 dt = control_period and sees the link angles θ or, with ``feedback: rotor``, the rotor
-angles α.
+angles α. The inputs arrive and ``slow_torque`` leaves as serialized CDR
+(:mod:`flex_msgs_util.wire`; the topics stay typed), read by joint name.
 
 Envelope: a tracking error |θd − θ| beyond ``tracking_error_max`` is a fault: diagnostics
 ERROR at once, no answer any more, and the plant ends the run as diverged at that state.
@@ -25,16 +26,16 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flex_msgs_util.msgs import pack_joint_state
-from flex_msgs_util.names import FEEDBACK, GAIN_SETS, JOINTS, SLOW_CONTROLLERS
+from flex_msgs_util.names import FEEDBACK, GAIN_SETS, SLOW_CONTROLLERS
 from flex_msgs_util.node import PairingNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
+from flex_msgs_util.wire import torque_layout
 from flex_plant_sim.envelope import Envelope
-from flex_plant_sim.interface import ARM_PARAMS, arm_state_from_msg, load_arm
+from flex_plant_sim.interface import ARM_PARAMS, load_arm, state_reader
 from flex_plant_sim.types import ArmState, state_slices
 from flex_trajectory.core import Reference
-from flex_trajectory.interface import reference_from_msg, sample_time
+from flex_trajectory.interface import reference_from_values, reference_reader, sample_time
 
 from .factory import SensorView, make_slow_controller
 
@@ -73,6 +74,9 @@ class SlowControllerNode(PairingNode):
         self.warm_up("the slow controller", self._warm_step)
         self.envelope = Envelope(tracking_error=self.p("tracking_error_max"))
         self._init_pairing()
+        self._state_reader = state_reader(self.arm.modes)
+        self._ref_reader = reference_reader()
+        self._layout = torque_layout()
         self.out_pub = self.create_publisher(JointState, "slow_torque", control_qos())
         self.add_paired_input("state", "joint_states", JointState, self._state,
                               from_plant=True)
@@ -93,11 +97,12 @@ class SlowControllerNode(PairingNode):
     def _t(self, stamp_ns):
         return sample_time(stamp_ns, self.period_ns, self.control_period)
 
-    def _state(self, msg, stamp_ns):
-        return arm_state_from_msg(msg, self.arm.modes, self._t(stamp_ns))
+    def _state(self, data, stamp_ns):
+        x = self._state_reader.read(data)[1]
+        return ArmState.from_vector(x, self.arm.modes, self._t(stamp_ns))
 
-    def _reference(self, msg, stamp_ns):
-        return reference_from_msg(msg, self._t(stamp_ns))
+    def _reference(self, data, stamp_ns):
+        return reference_from_values(self._ref_reader.read(data)[1], self._t(stamp_ns))
 
     def step(self, stamp_ns, state, reference):
         """The core call: ū [N m] for one stamp; a tracking error beyond the envelope is
@@ -118,9 +123,9 @@ class SlowControllerNode(PairingNode):
                 "f_hat": np.asarray(getattr(c, "f_hat", [math.nan, math.nan]), float)})
         return u_bar
 
-    def pack(self, stamp_ns, u_bar) -> JointState:
-        """The ``slow_torque`` message of ū."""
-        return pack_joint_state(JOINTS, effort=u_bar, stamp_ns=stamp_ns)
+    def pack(self, stamp_ns, u_bar) -> bytes:
+        """The ``slow_torque`` message of ū (serialized)."""
+        return self._layout.encode(stamp_ns, u_bar)
 
     def compute(self, stamp_ns, state, reference):
         if self.fault:  # no answer after a fault: the plant ends the run at this state

@@ -2,7 +2,10 @@
 
 Header stamped with the stamp of the state it answers; ``joint_names`` ``[joint1, joint2]``;
 one point with positions [rad], velocities [rad/s], accelerations [rad/s²] and
-time_from_start 0. Readers find the joints by name.
+time_from_start 0. Readers find the joints by name. On the control path it travels
+serialized (:mod:`flex_msgs_util.wire`): :func:`reference_layout` writes it,
+:func:`reference_reader` and :func:`reference_from_values` read it back;
+:func:`pack_reference` and :func:`reference_from_msg` are the typed equivalents.
 """
 
 from __future__ import annotations
@@ -15,10 +18,12 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from flex_msgs_util.msgs import MessageError, ns_to_stamp
 from flex_msgs_util.names import JOINTS
+from flex_msgs_util.wire import TrajectoryLayout, TrajectoryReader
 
 from .core import Reference
 
-__all__ = ["pack_reference", "reference_from_msg", "sample_time"]
+__all__ = ["pack_reference", "reference_from_msg", "reference_from_values",
+           "reference_layout", "reference_reader", "sample_time"]
 
 
 def sample_time(stamp_ns: int, period_ns: int, period_s: float) -> float:
@@ -40,6 +45,25 @@ def pack_reference(stamp_ns: int, ref: Reference) -> JointTrajectory:
         positions=ref.pos.tolist(), velocities=ref.vel.tolist(),
         accelerations=ref.acc.tolist(), time_from_start=DurationMsg())]
     return msg
+
+
+def reference_layout() -> TrajectoryLayout:
+    """The preassembled serialized ``reference``: ``encode(stamp_ns, pos, vel, acc)`` ->
+    bytes equal to the serialized :func:`pack_reference` (one per publishing thread)."""
+    return TrajectoryLayout(JOINTS)
+
+
+def reference_reader() -> TrajectoryReader:
+    """A reader of serialized ``reference`` messages: ``read(data)`` -> ``(stamp_ns,
+    values)``, the positions, velocities and accelerations of joint1, joint2 found by name
+    (one per subscription; MessageError on not exactly one point, a joint missing, wrong
+    lengths, non-finite values)."""
+    return TrajectoryReader(JOINTS)
+
+
+def reference_from_values(values, t: float) -> Reference:
+    """:class:`Reference` at time ``t`` [s] from :func:`reference_reader`'s values."""
+    return Reference(t=t, pos=values[0:2], vel=values[2:4], acc=values[4:6])
 
 
 def reference_from_msg(msg, t: float) -> Reference:

@@ -3,9 +3,11 @@
 It answers each ``joint_states`` with ``reference`` (trajectory_msgs/JointTrajectory,
 :mod:`flex_trajectory.interface`) sampled at that state's stamp, in both timing modes: the
 plant's state stamp is the time of everything, never the wall clock. A repeated state (the
-plant's resend) republishes the same reference. The sample time of the stamp
-``k * period_ns`` is ``k * control_period``, the offline loop's expression, so the reference
-is bit-identical to the offline one.
+plant's resend) republishes the same reference. ``joint_states`` arrives and ``reference``
+leaves as serialized CDR (:mod:`flex_msgs_util.wire`; the topics stay typed): the state's
+stamp and structure are read and checked, its values are not needed here. The sample time
+of the stamp ``k * period_ns`` is ``k * control_period``, the offline loop's expression, so
+the reference is bit-identical to the offline one.
 
 Parameters ``theta0``, ``thetaf`` [rad] and ``duration_s`` [s] may change at run time (the
 trajectory is rebuilt from the next state on; invalid values are refused with the core's
@@ -20,14 +22,15 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flex_msgs_util.msgs import MessageError, stamp_to_ns
+from flex_msgs_util.msgs import MessageError
 from flex_msgs_util.names import JOINTS
 from flex_msgs_util.node import FlexNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
+from flex_msgs_util.wire import JointStateReader
 
 from .core import QuinticTrajectory
-from .interface import pack_reference, sample_time
+from .interface import reference_layout, sample_time
 
 __all__ = ["TrajectoryNode", "main"]
 
@@ -55,9 +58,12 @@ class TrajectoryNode(FlexNode):
             self.on_parameter(name, lambda v, n=name: self._rebuild(n, v),
                               lambda v, n=name: self._check(n, v))
         self.pub = self.create_publisher(JointTrajectory, "reference", control_qos())
-        self._last = (None, None)  # (stamp, message) of the newest answer
+        self._layout = reference_layout()
+        self._last = (None, None)  # (stamp, serialized message) of the newest answer
         if not self.chained:
-            self.add_input("joint_states", JointState, self._on_state, from_plant=True)
+            self._state_reader = JointStateReader()  # the stamp and a valid structure
+            self.add_input("joint_states", JointState, self._on_state, from_plant=True,
+                           raw=True)
         self.get_logger().info(
             f"ready: {self.mode}, {self.trajectory.theta0.tolist()} -> "
             f"{self.trajectory.thetaf.tolist()} rad in {self.trajectory.duration:g} s")
@@ -90,9 +96,9 @@ class TrajectoryNode(FlexNode):
         self.counts["processed"] += 1
         return ref
 
-    def _on_state(self, msg):
+    def _on_state(self, data):
         try:
-            stamp_ns = stamp_to_ns(msg.header.stamp)
+            stamp_ns = self._state_reader.read(data)[0]
         except MessageError as exc:
             self.reject(f"joint_states: {exc}")
             return
@@ -107,8 +113,8 @@ class TrajectoryNode(FlexNode):
         self.emit(stamp_ns, self.step(stamp_ns))
 
     def emit(self, stamp_ns, ref):
-        """Pack and publish the reference of one stamp."""
-        out = pack_reference(stamp_ns, ref)
+        """Pack (serialized) and publish the reference of one stamp."""
+        out = self._layout.encode(stamp_ns, ref.pos, ref.vel, ref.acc)
         self.pub.publish(out)
         self._last = (stamp_ns, out)
 
