@@ -274,3 +274,30 @@ def test_torque_consumers_reject_malformed_input_bytes(ros_context, harness, nod
         pub.publish(good)
     assert spin_until(executor, lambda: len(out) == 1)
     assert node.rejected == rejected and len(node.history) == 1
+
+
+# --------------------------------------------------------------------------- cut messages
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_no_stack_node_receives_clock_and_diagnostics_carry_sim_time(ros_context, harness,
+                                                                       mode):
+    """The state stamps are the time base: the nodes of a run do not subscribe to /clock
+    (the plant still publishes it for the recorder and the tools) and stamp their
+    diagnostics with the newest state they answered."""
+    from flex_bringup.config import run_overrides
+    from flex_bringup.stack import build_nodes
+
+    executor, io, add = harness
+    nodes = build_nodes(ros_context, run_overrides("sclc", "tuned", mode, 0.01))
+    for node in nodes.values():
+        add(node)
+    spin_for(executor, 0.3)
+    subs = io.get_subscriptions_info_by_topic("/clock")
+    assert [f"{i.node_name}" for i in subs] == []
+    assert io.count_publishers("/clock") == 1  # the plant's
+    slow = nodes["slow_controller"]
+    assert slow.publish_diagnostics().header.stamp.nanosec == 0  # nothing answered yet
+    slow.last_stamp_ns = 1_234_000_000
+    stamp = slow.publish_diagnostics().header.stamp
+    assert (stamp.sec, stamp.nanosec) == (1, 234_000_000)

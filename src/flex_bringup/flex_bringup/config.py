@@ -77,8 +77,10 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
     check_choice("executor", executor, EXECUTORS)
     check_choice("deployment", deployment, DEPLOYMENTS)
     slow_kind, fast_kind = CONTROLLERS[controller]
+    # No node needs /clock: the state stamps are the time base (diagnostics carry the
+    # newest answered stamp), so none subscribes to it (issue 14: messages cut).
     common = {"mode": mode, "control_period": float(control_period), "executor": executor,
-              "use_sim_time": True}
+              "use_sim_time": False}
     arm = {"arm_params_file": str(params_file or "")}
     out = {
         "plant": {**common, **arm, "use_sim_time": False, "duration": float(duration),

@@ -76,7 +76,7 @@ TOPICS = {
                     "the deformed arm (line strips, joints, payload) in frame base"),
     "diagnostics": ("diagnostic_msgs/msg/DiagnosticArray", "every node", ("plant",),
                     "per node: level, rate, counters, latency; faults at once"),
-    CLOCK_TOPIC: ("rosgraph_msgs/msg/Clock", "plant", ("every node (use_sim_time)",),
+    CLOCK_TOPIC: ("rosgraph_msgs/msg/Clock", "plant", ("recorder, tools (no stack node)",),
                   "sim time (the stamp of the newest state)"),
 }
 

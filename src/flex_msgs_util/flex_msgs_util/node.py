@@ -34,7 +34,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from .msgs import MessageError, stamp_to_ns
+from .msgs import MessageError, ns_to_stamp, stamp_to_ns
 from .names import EXECUTORS, MODES, PRODUCERS
 from .params import ConfigError, ParamSpec, check_choice
 from .qos import subscription_qos
@@ -621,8 +621,11 @@ class FlexNode(Node):
         return status
 
     def diagnostics_stamp(self):
-        """Header stamp of the diagnostics: the node's clock (sim time with use_sim_time)."""
-        return self.get_clock().now().to_msg()
+        """Header stamp of the diagnostics: sim time, the stamp of the newest state the node
+        answered (0 before any). The state stamps are the stack's time base, so no node
+        needs ``/clock`` (the stack runs them with ``use_sim_time`` false: four fewer
+        receivers of every ``/clock`` message)."""
+        return ns_to_stamp(self.last_stamp_ns or 0)
 
     def publish_diagnostics(self) -> DiagnosticArray:
         """Publish the node's DiagnosticArray."""

@@ -62,8 +62,9 @@ def reference_reader() -> TrajectoryReader:
 
 
 def reference_from_values(values, t: float) -> Reference:
-    """:class:`Reference` at time ``t`` [s] from :func:`reference_reader`'s values."""
-    return Reference(t=t, pos=values[0:2], vel=values[2:4], acc=values[4:6])
+    """:class:`Reference` at time ``t`` [s] from :func:`reference_reader`'s values (finite
+    float64, checked by the reader: built without :class:`Reference`'s checks again)."""
+    return Reference._trusted(float(t), values[0:2], values[2:4], values[4:6])
 
 
 def reference_from_msg(msg, t: float) -> Reference:
