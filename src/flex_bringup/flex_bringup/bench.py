@@ -6,6 +6,10 @@ asserts a timing. The JSON (``--json``) has exactly these measurement keys::
 
     floor.one_hop_ms.{p50, p99}          two-process ping-pong of the joint_states JointState with
                                          the stack's QoS and executor (half the round trip)
+    floor.publish_us.{typed, raw}        CPU per publish (publishing thread) and per message
+    floor.receive_us.{typed, raw}        received (receiving process), p50: a 10-joint
+                                         JointState at 1 kHz between two processes
+                                         (flex_bringup.bench_cpu)
     offline.rtf                          sim s per wall s of the SNHC paper scenario, no ROS
     offline.solve_ivp_ratio              wall time of a plain scipy solve_ivp (LSODA) of the
                                          same plant and controller, per simulated second,
@@ -13,6 +17,11 @@ asserts a timing. The JSON (``--json``) has exactly these measurement keys::
     lockstep.<deployment>.rtf            deployment in separate, composed, chained
     realtime.<deployment>.<rate_hz>.{on_time, within_two, latency_ms.{p50, p99, max},
                                      rtf, overruns}      rates 250, 500, 1000; recorder on
+    realtime.separate.<rate_hz>.{cpu_per_period_ms, floor_ms,
+                                 messages_per_period.{publishes, receives}}
+                                         CPU of every stack process per control period, and
+                                         the floor of the run's message pattern (publishes x
+                                         raw publish floor + receives x raw receive floor)
 
 plus ``machine`` (cores, load, kernel, python, date) and ``spread`` (the same tree with
 ``[min, max]`` over the runs). ``on_time``: the share of periods stepped with the command
@@ -236,10 +245,14 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
     res = {"machine": machine()}
     _log(progress, f"domain {os.environ['ROS_DOMAIN_ID']}, {runs} run(s) each, "
          f"work in {workdir}")
+    from .bench_cpu import bench_separate_cpu, bench_transport_floor, cpu_leaf
+
     floors = []
     for i in range(runs):
-        floors.append({"one_hop_ms": bench_floor(300 if quick else 1000)})
-        _log(progress, f"floor run {i + 1}: {floors[-1]['one_hop_ms']}")
+        floors.append({"one_hop_ms": bench_floor(300 if quick else 1000),
+                       **bench_transport_floor(500 if quick else 2000)})
+        _log(progress, f"floor run {i + 1}: {floors[-1]}")
+    transport = _median_tree(floors)[0]
     offline = []
     for i in range(runs):
         offline.append(bench_offline(2.0 if quick else 6.0, 50 if quick else 100))
@@ -257,8 +270,12 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
     for d in deps:
         for r in rates:
             for i in range(runs):
-                s = bench_stack(d, "realtime", r, 2.0 if quick else 5.0, True, workdir)
-                real[d][r].append(_realtime_leaf(s))
+                if d == "separate":  # the same run, with the CPU of its processes
+                    s = bench_separate_cpu(r, 2.0 if quick else 5.0, workdir, transport)
+                    real[d][r].append({**_realtime_leaf(s), **cpu_leaf(s)})
+                else:
+                    s = bench_stack(d, "realtime", r, 2.0 if quick else 5.0, True, workdir)
+                    real[d][r].append(_realtime_leaf(s))
                 leaf = real[d][r][-1]
                 _log(progress, f"realtime {d} {r} Hz run {i + 1}: on_time "
                      f"{leaf['on_time']}, within_two {leaf['within_two']}, rtf {leaf['rtf']}"
@@ -298,6 +315,12 @@ def format_results(res: dict) -> str:
     lines.append(f"| floor one hop p50 / p99 [ms] | {_f(fl['p50'])} / {_f(fl['p99'])} | "
                  f"{_f(sp['floor']['one_hop_ms']['p50'][0])}-"
                  f"{_f(sp['floor']['one_hop_ms']['p50'][1])} |")
+    for key, label in (("publish_us", "publish"), ("receive_us", "receive")):
+        for kind in ("typed", "raw"):
+            v, spr = res["floor"].get(key, {}), sp["floor"].get(key, {})
+            if kind in v:
+                lines.append(f"| floor {label} CPU per message, {kind} [µs] | {_f(v[kind])} | "
+                             f"{_f(spr[kind][0])}-{_f(spr[kind][1])} |")
     lines.append(f"| offline rtf | {_f(res['offline']['rtf'])} | "
                  f"{_f(sp['offline']['rtf'][0])}-{_f(sp['offline']['rtf'][1])} |")
     lines.append(f"| offline solve_ivp ratio | {_f(res['offline']['solve_ivp_ratio'])} | "
@@ -307,12 +330,15 @@ def format_results(res: dict) -> str:
         lines.append(f"| lockstep {d} rtf | {_f(v['rtf'])} | {_f(sp['lockstep'][d]['rtf'][0])}"
                      f"-{_f(sp['lockstep'][d]['rtf'][1])} |")
     lines += ["", "| realtime | rate [Hz] | on_time | within_two | latency p50 / p99 / max "
-              "[ms] | rtf | overruns |", "|---|---|---|---|---|---|---|"]
+              "[ms] | rtf | overruns | CPU / floor per period [ms] |",
+              "|---|---|---|---|---|---|---|---|"]
     for d, rates in res["realtime"].items():
         for r, v in rates.items():
             lat = v["latency_ms"]
+            cpu = (f"{_f(v['cpu_per_period_ms'])} / {_f(v['floor_ms'])}"
+                   if "cpu_per_period_ms" in v else "-")
             lines.append(f"| {d} | {r} | {_f(v['on_time'], '{:.4f}')} | "
                          f"{_f(v['within_two'], '{:.4f}')} | {_f(lat['p50'])} / "
                          f"{_f(lat['p99'])} / {_f(lat['max'])} | {_f(v['rtf'], '{:.4f}')} | "
-                         f"{_f(v['overruns'], '{:.0f}')} |")
+                         f"{_f(v['overruns'], '{:.0f}')} | {cpu} |")
     return "\n".join(lines)
