@@ -119,6 +119,43 @@ def test_bad_durations_are_one_line(tmp_path, value):
     assert not any(tmp_path.iterdir())  # nothing was started or written
 
 
+@pytest.mark.parametrize("value", ["0", "-5", "0.5", "1e6", "nan", "inf", "fast"])
+def test_bad_rates_are_one_line(tmp_path, value):
+    one_line_error(flexarm("run", "--rate", value, "--out", str(tmp_path)), "--rate",
+                   repr(value), "Hz")
+    assert not any(tmp_path.iterdir())  # nothing was started or written
+
+
+@pytest.mark.parametrize("rate, period", [("250", 0.004), ("500", 0.002), ("1000", 0.001),
+                                          ("5000", 0.0002)])
+def test_run_rate_is_the_control_period_the_stack_gets(tmp_path, monkeypatch, rate, period):
+    """``flexarm run --rate HZ`` hands the run script control_period = 1/HZ (the stack is
+    not started here: the run stops at the call)."""
+    from flex_bringup import cli, runner
+
+    seen = {}
+
+    def fake(*args, **kwargs):
+        seen.update(kwargs)
+        raise runner.RunError("stopped by the test", 1)
+
+    monkeypatch.setattr(runner, "run_experiment", fake)
+    code = cli.main(["run", "--rate", rate, "--run-dir", str(tmp_path / "r"), "--quiet"])
+    assert code == 1 and seen["control_period"] == period
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--rate", "abc"], "--rate: expected a control rate in [1, 100000] Hz, got 'abc'"),
+    (["--rate", "2e5"], "--rate: expected a control rate"),
+    (["--rate", "500", "--control-period", "0.002"], "give one of them, not both")])
+def test_the_run_script_refuses_bad_rates_in_one_line(tmp_path, args, needle):
+    script = REPO / "src" / "flex_bringup" / "scripts" / "run_stack.sh"
+    r = subprocess.run(["bash", str(script), *args, "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=60)
+    one_line_error(r, needle)
+    assert not (tmp_path / "run").exists()
+
+
 def test_an_existing_run_dir_is_refused_unless_forced(tmp_path):
     run = tmp_path / "run"
     run.mkdir()

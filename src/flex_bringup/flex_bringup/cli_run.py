@@ -12,10 +12,12 @@ from flex_msgs_util.names import DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 
 from .cli_common import EXIT, UserError, add_common, note, subparser
 
-__all__ = ["add_commands", "duration_arg", "prepare_run_dir", "run_summary"]
+__all__ = ["add_commands", "duration_arg", "prepare_run_dir", "rate_arg", "run_summary"]
 
 SUMMARY_SCHEMA = "flexarm.run/1"
 MAX_DURATION_S = 1e5
+#: Control rates ``--rate`` accepts [Hz]: the ``control_period`` range [1e-5, 1] s.
+RATE_RANGE_HZ = (1.0, 1e5)
 
 
 def duration_arg(text: str) -> float:
@@ -29,6 +31,22 @@ def duration_arg(text: str) -> float:
     if not (math.isfinite(value) and 0 < value <= MAX_DURATION_S):
         raise argparse.ArgumentTypeError(
             f"expected a duration in (0, {MAX_DURATION_S:g}] s, got {text!r}")
+    return value
+
+
+def rate_arg(text: str) -> float:
+    """argparse type: a control rate [Hz] in :data:`RATE_RANGE_HZ` (control_period = 1/HZ)."""
+    import argparse
+
+    lo, hi = RATE_RANGE_HZ
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(
+            f"expected a control rate in [{lo:g}, {hi:g}] Hz (the control period is 1/HZ), "
+            f"got {text!r}")
     return value
 
 
@@ -100,7 +118,9 @@ def _fmt(v, scale=1.0, digits=3):
 def format_summary(s: dict) -> str:
     """The human summary of a run (a small table)."""
     c, m, st = s["config"], s["metrics"], s["stack"]
-    head = (f"{c['controller'].upper()} ({c['gains']}), {c['mode']}, {c['deployment']}: "
+    rate = c.get("rate_hz") or 1000.0
+    at = "" if rate == 1000.0 else f" at {rate:g} Hz"
+    head = (f"{c['controller'].upper()} ({c['gains']}), {c['mode']}{at}, {c['deployment']}: "
             f"{s['outcome'].upper()}")
     if s["outcome"] != "finished":
         head += f" at t = {s['t_event_s']:.3f} s: {s['cause']}"
@@ -144,14 +164,14 @@ def cmd_run(a) -> int:
     run_dir = prepare_run_dir(a.out, a.run_dir, a.force)
     config = {"controller": a.controller, "gains": a.gains, "mode": a.mode,
               "deployment": a.deployment, "duration_s": a.duration,
-              "params_file": a.params or "", "executor": a.executor}
+              "params_file": a.params or "", "executor": a.executor, "rate_hz": a.rate}
     note(a, f"flexarm run: {run_dir}")
     t0 = time.monotonic()
     try:
         bag = runner.run_experiment(
             a.controller, a.gains, a.mode, a.duration, a.params, run_dir,
-            deployment=a.deployment, timeout=a.timeout, executor=a.executor,
-            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet)
+            deployment=a.deployment, control_period=1.0 / a.rate, timeout=a.timeout,
+            executor=a.executor, rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet)
     except runner.RunError as exc:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: stack done in {time.monotonic() - t0:.1f} s; summarising")
@@ -186,6 +206,9 @@ def add_commands(sub) -> None:
                    help="process per node, all in one process, or one chained loop")
     p.add_argument("--duration", type=duration_arg, default=6.0, metavar="S",
                    help="sim time of the run [s]")
+    p.add_argument("--rate", type=rate_arg, default=1000.0, metavar="HZ",
+                   help="control rate [Hz]: the control period is 1/HZ (the rates of "
+                        "'flexarm bench': 250, 500, 1000, 5000)")
     p.add_argument("--params", metavar="FILE", default=None,
                    help="arm parameter YAML (default: the paper's Table I)")
     p.add_argument("--out", default="out", metavar="DIR",

@@ -112,15 +112,15 @@ class _ClockWatch:
         self._thread.join(timeout=3.0)
 
 
-def _progress_line(sim_s, duration, t0, t_first):
+def _progress_line(sim_s, duration, t0, t_first, period=0.001):
     wall = time.monotonic() - t0
     if sim_s is None or t_first is None:
         return f"run: starting ({wall:5.1f} s)"
     run_wall = max(time.monotonic() - t_first[0], 1e-6)
     rate = (sim_s - t_first[1]) / run_wall  # sim s per wall s
     eta = (duration - sim_s) / rate if rate > 0 else float("inf")
-    return (f"run: sim {sim_s:7.3f} / {duration:g} s | {rate * 1000:7.1f} steps/s at 1 ms | "
-            f"rtf {rate:6.3f} | ETA {eta:5.0f} s")
+    return (f"run: sim {sim_s:7.3f} / {duration:g} s | {rate / period:7.1f} steps/s at "
+            f"{period * 1e3:g} ms | rtf {rate:6.3f} | ETA {eta:5.0f} s")
 
 
 def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "lockstep",
@@ -228,7 +228,8 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
             if watch is not None and time.monotonic() - last_print >= 1.0:
                 if watch.sim_s is not None and t_first is None:
                     t_first = (time.monotonic(), watch.sim_s)
-                line = _progress_line(watch.sim_s, duration, t0, t_first)
+                line = _progress_line(watch.sim_s, duration, t0, t_first,
+                                      control_period or 0.001)
                 sys.stderr.write(("\r" + line.ljust(90)) if tty else line + "\n")
                 sys.stderr.flush()
                 last_print = time.monotonic()

@@ -3,8 +3,8 @@
 #
 #   run_stack.sh [--controller snhc|sclc] [--gains paper|tuned] [--mode lockstep|realtime]
 #                [--deployment separate|composed|chained] [--duration S] [--params FILE]
-#                [--out DIR] [--control-period S] [--timeout S] [--executor single|events]
-#                [--rt-priority N] [--cpu K] [--no-record]
+#                [--out DIR] [--rate HZ | --control-period S] [--timeout S]
+#                [--executor single|events] [--rt-priority N] [--cpu K] [--no-record]
 #
 # Deployments (the same node classes each time):
 #   separate  one process per node over topics (recorder, trajectory, slow_controller,
@@ -57,7 +57,7 @@ find_root() {
 ROOT="$(find_root)"
 
 controller=snhc; gains=tuned; mode=lockstep; deployment=separate; duration=6.0
-params=""; out=""; control_period=0.001; run_timeout=""; executor=events
+params=""; out=""; control_period=""; rate=""; run_timeout=""; executor=events
 rt_priority=0; cpu=-1; record=1
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -69,6 +69,7 @@ while [[ $# -gt 0 ]]; do
         --params) params="${2:?--params needs a value}"; shift 2 ;;
         --out) out="${2:?--out needs a value}"; shift 2 ;;
         --control-period) control_period="${2:?--control-period needs a value}"; shift 2 ;;
+        --rate) rate="${2:?--rate needs a value}"; shift 2 ;;
         --timeout) run_timeout="${2:?--timeout needs a value}"; shift 2 ;;
         --executor) executor="${2:?--executor needs a value}"; shift 2 ;;
         --rt-priority) rt_priority="${2:?--rt-priority needs a value}"; shift 2 ;;
@@ -89,6 +90,13 @@ is_number() { [[ "$1" =~ ^[0-9]+([.][0-9]*)?([eE][-+]?[0-9]+)?$ || "$1" =~ ^[.][
 is_number "$duration" || die "--duration: expected a number of seconds > 0, got '$duration'"
 awk -v d="$duration" 'BEGIN { exit !(d > 0 && d <= 1e5) }' \
     || die "--duration: expected seconds in (0, 1e5], got '$duration'"
+if [[ -n "$rate" ]]; then  # the control rate [Hz]: control_period = 1/rate
+    [[ -z "$control_period" ]] || die "--rate and --control-period: give one of them, not both"
+    { is_number "$rate" && awk -v r="$rate" 'BEGIN { exit !(r >= 1 && r <= 100000) }'; } \
+        || die "--rate: expected a control rate in [1, 100000] Hz, got '$rate'"
+    control_period="$(awk -v r="$rate" 'BEGIN { printf "%.17g", 1 / r }')"
+fi
+control_period="${control_period:-0.001}"
 is_number "$control_period" || die "--control-period: expected seconds, got '$control_period'"
 [[ "$rt_priority" =~ ^[0-9]+$ && "$rt_priority" -le 99 ]] \
     || die "--rt-priority: expected 0..99, got '$rt_priority'"
