@@ -652,8 +652,10 @@ class PairingNode(FlexNode):
     Subclasses set :attr:`slots` (the matched inputs) and :attr:`primary` (the input whose
     repetition makes the node publish its cached answer again: the last one to arrive in
     lockstep), call :meth:`add_paired_input` for each and implement :meth:`compute`
-    ``(stamp_ns, *values) -> message or None``; ``self.out_pub`` is the output publisher.
-    A gap of more than one period between consecutive answered stamps is counted
+    ``(stamp_ns, *values) -> bytes, message or None``; ``self.out_pub`` is the output
+    publisher. The inputs arrive serialized (raw subscriptions, read with
+    :mod:`flex_msgs_util.wire`); the answer is published and cached as ``compute`` returns
+    it (the stack's nodes return bytes). A gap of more than one period between consecutive answered stamps is counted
     (``gaps``: states the node never saw or could not pair).
     """
 
