@@ -655,8 +655,8 @@ class PairingNode(FlexNode):
     ``(stamp_ns, *values) -> bytes, message or None``; ``self.out_pub`` is the output
     publisher. The inputs arrive serialized (raw subscriptions, read with
     :mod:`flex_msgs_util.wire`); the answer is published and cached as ``compute`` returns
-    it (the stack's nodes return bytes). A gap of more than one period between consecutive answered stamps is counted
-    (``gaps``: states the node never saw or could not pair).
+    it (the stack's nodes return bytes). A gap of more than one period between consecutive
+    answered stamps is counted (``gaps``: states the node never saw or could not pair).
     """
 
     slots: tuple = ()
