@@ -252,7 +252,6 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
         floors.append({"one_hop_ms": bench_floor(300 if quick else 1000),
                        **bench_transport_floor(500 if quick else 2000)})
         _log(progress, f"floor run {i + 1}: {floors[-1]}")
-    transport = _median_tree(floors)[0]
     offline = []
     for i in range(runs):
         offline.append(bench_offline(2.0 if quick else 6.0, 50 if quick else 100))
@@ -270,8 +269,10 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
     for d in deps:
         for r in rates:
             for i in range(runs):
-                if d == "separate":  # the same run, with the CPU of its processes
-                    s = bench_separate_cpu(r, 2.0 if quick else 5.0, workdir, transport)
+                if d == "separate":  # the same run, with the CPU of its processes (and
+                    # the floor measured next to it: the machine's load moves it)
+                    s = bench_separate_cpu(r, 2.0 if quick else 5.0, workdir,
+                                           floor_n=500 if quick else 1000)
                     real[d][r].append({**_realtime_leaf(s), **cpu_leaf(s)})
                 else:
                     s = bench_stack(d, "realtime", r, 2.0 if quick else 5.0, True, workdir)

@@ -15,7 +15,9 @@ Two measurements, both on the running machine (nothing here is a bound or a pass
   (``cpu_per_period_ms``), beside the floor of the run's actual message pattern
   (``floor_ms`` = publishes per period x raw publish floor + receives per period x raw
   receive floor; the pattern is read from the bag's per-topic counts and the graph's
-  subscriber counts, recorder included, see :func:`message_pattern`).
+  subscriber counts, recorder included, see :func:`message_pattern`). The floor is
+  measured right before the run: on a machine shared with other work it moves by up to 2x
+  within minutes.
 """
 
 from __future__ import annotations
@@ -374,7 +376,7 @@ def _bag_topic_counts(bag_dir: Path) -> dict:
 
 def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | None = None,
                        *, controller: str = "snhc", record: bool = True,
-                       mode: str = "realtime") -> dict:
+                       mode: str = "realtime", floor_n: int = 1000) -> dict:
     """A real-time run of the separate deployment with its CPU per period and its floor.
 
     Parameters
@@ -386,7 +388,11 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     workdir : path
         The run folder goes below it.
     floor : dict, optional
-        :func:`bench_transport_floor`'s result; without it ``floor_ms`` is NaN.
+        :func:`bench_transport_floor`'s result. Without it a floor is measured right before
+        the run (``floor_n`` messages each): on a shared machine the floor moves by up to
+        2x within minutes, so the bound is best taken next to the run it bounds.
+    floor_n : int
+        Messages of that adjacent floor measurement.
     controller : {'snhc', 'sclc'}
     record : bool
         Recorder on (its process counts like every other).
@@ -398,12 +404,15 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     -------
     dict
         The plant's run statistics (``plant_summary.json``) plus ``cpu_per_period_ms``,
-        ``cpu_ms_per_process`` (per period), ``floor_ms`` and ``messages_per_period``
-        (``publishes``, ``receives``); ``error`` if the run failed.
+        ``cpu_ms_per_process`` (per period), ``floor_ms``, ``floor`` (the transport floor
+        it was computed with) and ``messages_per_period`` (``publishes``, ``receives``);
+        ``error`` if the run failed.
     """
     from .domain import choose_domain
     from .runner import RunError, run_experiment
 
+    if floor is None:
+        floor = bench_transport_floor(floor_n)
     out = Path(tempfile.mkdtemp(prefix=f"separate-{mode}-{int(rate_hz)}-", dir=workdir))
     domain = int(os.environ.get("ROS_DOMAIN_ID") or choose_domain(None))
     cpu = ProcessCpu(out)
@@ -431,13 +440,13 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     s["cpu_ms_per_process"] = {n: v / steps * 1e3 for n, v in sorted(per_proc.items())}
     s["cpu_window_s"] = cpu.window_s
     s["floor_ms"] = math.nan
+    s["floor"] = floor
     if record and graph.subscribers:
         pattern = message_pattern(_bag_topic_counts(out / "bag"), graph.subscribers, steps)
         s["messages_per_period"] = {"publishes": pattern["publishes"],
                                     "receives": pattern["receives"]}
         s["message_pattern"] = pattern["per_topic"]
-        if floor is not None:
-            s["floor_ms"] = floor_ms(pattern, floor)
+        s["floor_ms"] = floor_ms(pattern, floor)
     elif record:
         s["error"] = f"no graph snapshot {graph.error}".strip()
     return s
