@@ -34,11 +34,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from .msgs import MessageError, stamp_to_ns
+from .msgs import MessageError, ns_to_stamp, stamp_to_ns
 from .names import EXECUTORS, MODES, PRODUCERS
 from .params import ConfigError, ParamSpec, check_choice
 from .qos import subscription_qos
 from .stats import DurationStats
+from .wire import read_stamp
 
 __all__ = [
     "COMMON_PARAMS",
@@ -514,13 +515,16 @@ class FlexNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def add_input(self, topic: str, msg_type, callback, *, from_plant: bool = False,
-                  keep_all_arrivals: bool = False, info: bool = False):
+                  keep_all_arrivals: bool = False, info: bool = False, raw: bool = False):
         """Subscribe to a control input, guarded by the ``source.<topic>`` authority.
 
         ``callback(msg)`` (``callback(msg, info)`` with ``info``) runs only for accepted
-        messages; refused ones are counted and logged. Inputs not fed by the plant are
-        watched until matched; the node then logs ``inputs connected`` (the run script
-        waits for that line before it starts the plant).
+        messages; refused ones are counted and logged. With ``raw`` the subscription is
+        raw: ``msg`` is the serialized CDR (``bytes``, decoded with
+        :mod:`flex_msgs_util.wire`); the subscription keeps its type, so the graph, the
+        publisher count of the authority and every tool see the same type. Inputs not fed
+        by the plant are watched until matched; the node then logs ``inputs connected``
+        (the run script waits for that line before it starts the plant).
         """
         allowed = self.p(f"source.{topic}") if f"source.{topic}" in self._specs else ""
         holder = {}
@@ -534,7 +538,7 @@ class FlexNode(Node):
 
         cb = InfoCallback(guarded) if info else guarded
         sub = self.create_subscription(msg_type, topic, cb,
-                                       self.sub_qos(keep_all_arrivals))
+                                       self.sub_qos(keep_all_arrivals), raw=raw)
         holder["guard"] = self._source_guards[topic] = SourceGuard(self, sub, topic, allowed)
         self._inputs.append((topic, sub, from_plant))
         if self._inputs_timer is None:
@@ -617,8 +621,11 @@ class FlexNode(Node):
         return status
 
     def diagnostics_stamp(self):
-        """Header stamp of the diagnostics: the node's clock (sim time with use_sim_time)."""
-        return self.get_clock().now().to_msg()
+        """Header stamp of the diagnostics: sim time, the stamp of the newest state the node
+        answered (0 before any). The state stamps are the stack's time base, so no node
+        needs ``/clock`` (the stack runs them with ``use_sim_time`` false: four fewer
+        receivers of every ``/clock`` message)."""
+        return ns_to_stamp(self.last_stamp_ns or 0)
 
     def publish_diagnostics(self) -> DiagnosticArray:
         """Publish the node's DiagnosticArray."""
@@ -645,30 +652,38 @@ class PairingNode(FlexNode):
     Subclasses set :attr:`slots` (the matched inputs) and :attr:`primary` (the input whose
     repetition makes the node publish its cached answer again: the last one to arrive in
     lockstep), call :meth:`add_paired_input` for each and implement :meth:`compute`
-    ``(stamp_ns, *values) -> message or None``; ``self.out_pub`` is the output publisher.
-    A gap of more than one period between consecutive answered stamps is counted
-    (``gaps``: states the node never saw or could not pair).
+    ``(stamp_ns, *values) -> bytes, message or None``; ``self.out_pub`` is the output
+    publisher. The inputs arrive serialized (raw subscriptions, read with
+    :mod:`flex_msgs_util.wire`); the answer is published and cached as ``compute`` returns
+    it (the stack's nodes return bytes). A gap of more than one period between consecutive
+    answered stamps is counted (``gaps``: states the node never saw or could not pair).
     """
 
     slots: tuple = ()
     primary: str = ""
 
     def _init_pairing(self):
+        self._slot_types = {}
         self.matcher = StampMatcher(self.slots)
         self.compute_stats = DurationStats()
 
     def add_paired_input(self, slot, topic, msg_type, parse, *, from_plant=False):
-        """Subscribe ``topic`` as the input ``slot``; ``parse(msg, stamp_ns)`` -> value."""
+        """Subscribe ``topic`` (raw) as the input ``slot``; ``parse(data, stamp_ns)`` ->
+        value, with ``data`` the serialized message (``bytes``)."""
+        self._slot_types[slot] = msg_type.__name__
         if self.chained:
             return None
         return self.add_input(topic, msg_type, lambda m: self.receive(slot, m, parse),
-                              from_plant=from_plant)
+                              from_plant=from_plant, raw=True)
 
     def receive(self, slot, msg, parse):
-        """Handle one input message: dedupe, parse (reject on error), pair, answer."""
+        """Handle one input message (serialized ``bytes``, or a typed message): dedupe,
+        parse (reject on error), pair, answer."""
         t_in = time.monotonic_ns()
         try:
-            stamp_ns = stamp_to_ns(msg.header.stamp)
+            stamp_ns = (read_stamp(msg, self._slot_types.get(slot, "message"))
+                        if isinstance(msg, bytes)
+                        else stamp_to_ns(msg.header.stamp))
         except MessageError as exc:
             self.reject(f"{slot}: {exc}")
             return
