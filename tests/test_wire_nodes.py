@@ -301,3 +301,23 @@ def test_no_stack_node_receives_clock_and_diagnostics_carry_sim_time(ros_context
     slow.last_stamp_ns = 1_234_000_000
     stamp = slow.publish_diagnostics().header.stamp
     assert (stamp.sec, stamp.nanosec) == (1, 234_000_000)
+
+
+def test_the_deflection_message_serialized_is_the_typed_one():
+    """The plant sends ``deflection`` as bytes (the chained bag writes them as they are):
+    the same message as the typed DeflectionPacker.pack, every value and name."""
+    from flex_plant_sim.interface import DeflectionPacker
+    from flex_plant_sim.model import ArmModel
+    from flex_plant_sim.sim import Simulator
+
+    sim = Simulator(ArmModel())
+    packer = DeflectionPacker(2, sim.tip_deflections)
+    rng = np.random.default_rng(4)
+    for k in range(5):
+        x = rng.normal(0.0, 0.1, sim.model.nx)
+        typed = packer.pack(x, k * 1_000_000)
+        back = deserialize_message(packer.encode(x, k * 1_000_000), JointState)
+        assert list(back.name) == list(typed.name)
+        assert back.header.stamp == typed.header.stamp
+        for f in ("position", "velocity", "effort"):
+            assert list(getattr(back, f)) == list(getattr(typed, f)), f

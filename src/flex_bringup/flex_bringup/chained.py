@@ -80,15 +80,16 @@ class _Tap:
     the bag (when the stack records in this process), and to DDS when the publisher side
     says so (:attr:`ChainedStack.send`)."""
 
-    __slots__ = ("pub", "topic", "stack", "control")
+    __slots__ = ("pub", "topic", "stack", "control", "record")
 
-    def __init__(self, pub, stack, control: bool):
+    def __init__(self, pub, stack, control: bool, record: bool = True):
         self.pub, self.stack, self.control = pub, stack, control
         self.topic = pub.topic_name
+        self.record = record
 
     def publish(self, msg):
         st = self.stack
-        if st.recorder is not None:
+        if self.record and st.recorder is not None:
             data = msg if isinstance(msg, bytes | bytearray | memoryview) else serialize(msg)
             if st.recorder.write_injected(self.topic, data, st.stamp):
                 st.records += 1
@@ -168,6 +169,9 @@ class ChainedStack:
                                                        "torque_summer")]
         for node, attr, control in taps:
             pub = getattr(node, attr)
+            if attr == "marker_pub":  # typed (no layout): recorded from DDS as it is sent
+                setattr(node, attr, _Tap(pub, self, control, record=False))
+                continue
             if self.recorder is not None:
                 t = pub.msg_type
                 type_name = f"{t.__module__.split('.')[0]}/msg/{t.__name__}"

@@ -57,14 +57,16 @@ from .names import JOINTS
 
 __all__ = [
     "JOINT_STATE_FIELDS",
-    "POINT_FIELDS",
     "JointStateData",
     "JointStateLayout",
     "JointStateReader",
+    "POINT_FIELDS",
     "PointData",
+    "PointStampedLayout",
     "TrajectoryData",
     "TrajectoryLayout",
     "TrajectoryReader",
+    "clock_bytes",
     "decode_joint_state",
     "decode_joint_trajectory",
     "read_stamp",
@@ -721,6 +723,38 @@ class TrajectoryLayout(_Template):
         """
         return self._encode(stamp_ns, (positions, velocities, accelerations), self.fields,
                             len(self.names))
+
+
+class PointStampedLayout(_Template):
+    """A preassembled serialized ``geometry_msgs/PointStamped`` with a fixed frame id: the
+    header, then the point's x, y, z [m] (float64, aligned to 8)."""
+
+    fields = ("x", "y", "z")
+
+    def __init__(self, frame_id: str = "base"):
+        w = _Writer()
+        w.time()
+        w.string(str(frame_id))
+        w._align(8)
+        at = len(w.buf)
+        w.buf += bytes(24)
+        super().__init__(w, [at, at + 8, at + 16], [("point", f) for f in self.fields])
+
+    def encode(self, stamp_ns, x: float, y: float, z: float = 0.0) -> bytes:
+        """The message with ``stamp_ns`` [ns] and the point (x, y, z) [m].
+
+        Raises
+        ------
+        MessageError
+            A bad stamp or a non-finite coordinate (named).
+        """
+        return self.encode_flat(stamp_ns, (x, y, z))
+
+
+def clock_bytes(stamp_ns) -> bytes:
+    """The serialized ``rosgraph_msgs/Clock`` of a sim time [ns] (its one field, a Time)."""
+    sec, nanosec = _stamp_parts(stamp_ns)
+    return _LE_HEADER + _TIME.pack(sec, nanosec)
 
 
 # --------------------------------------------------------------------------- the stack's

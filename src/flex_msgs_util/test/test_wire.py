@@ -440,3 +440,29 @@ def test_lengths_running_past_the_end_are_named():
     not_utf8[28] = 0xFF
     with pytest.raises(MessageError, match=r"name\[0\]: not UTF-8"):
         decode_joint_state(bytes(not_utf8))
+
+
+def test_point_stamped_and_clock_bytes_are_rclpys():
+    """The plant's monitoring messages as the chained bag writes them: exactly what a
+    subscription receives of the typed message (rclpy's serializer, trimmed to the end)."""
+    from geometry_msgs.msg import PointStamped
+    from rclpy.serialization import deserialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from flex_msgs_util.msgs import ns_to_stamp
+    from flex_msgs_util.wire import PointStampedLayout, clock_bytes
+
+    layout = PointStampedLayout("base")
+    for stamp, p in ((0, (0.0, 0.0, 0.0)), (1_234_567_891, (0.5, -0.25, 1e-9)),
+                     (6_000_000_000, (1e3, 2.5, -3.0))):
+        msg = PointStamped()
+        msg.header.stamp = ns_to_stamp(stamp)
+        msg.header.frame_id = "base"
+        msg.point.x, msg.point.y, msg.point.z = p
+        data = layout.encode(stamp, *p)
+        assert_wire_equal(data, msg)
+        back = deserialize_message(data, PointStamped)
+        assert (back.point.x, back.point.y, back.point.z) == p
+        assert_wire_equal(clock_bytes(stamp), Clock(clock=ns_to_stamp(stamp)))
+    with pytest.raises(MessageError, match="point"):
+        layout.encode(0, 0.0, float("nan"))

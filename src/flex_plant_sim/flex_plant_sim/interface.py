@@ -189,6 +189,7 @@ class DeflectionPacker:
                                                          sl["q_dot"])
         self._n = 2 * (4 + 2 * modes)
         self._tip = tip_deflections
+        self._layout = None  # built on first use (one per packer: not thread-safe)
 
     def values(self, x):
         """``(position, velocity)``: [δ1, δ2, v1(l), v2(l)], [δ̇1, δ̇2, v̇1(l), v̇2(l)]."""
@@ -203,6 +204,14 @@ class DeflectionPacker:
         """The ``deflection`` message of state ``x``."""
         pos, vel = self.values(x)
         return pack_joint_state(DEFLECTION_NAMES, pos, vel, stamp_ns=stamp_ns)
+
+    def encode(self, x, stamp_ns: int) -> bytes:
+        """The ``deflection`` message of state ``x``, serialized (what :meth:`pack` gives,
+        as bytes)."""
+        if self._layout is None:
+            self._layout = JointStateLayout(DEFLECTION_NAMES, ("position", "velocity"))
+        pos, vel = self.values(x)
+        return self._layout.encode(stamp_ns, pos, vel)
 
 
 def state_reader(modes: int) -> JointStateReader:

@@ -43,10 +43,10 @@ from flex_msgs_util.node import (
     run_node,
 )
 from flex_msgs_util.qos import CLOCK_QOS, MONITOR_QOS, control_qos
-from flex_msgs_util.wire import torque_reader
+from flex_msgs_util.wire import PointStampedLayout, clock_bytes, torque_reader
 
 from .envelope import Envelope
-from .interface import PLANT_PARAMS, DeflectionPacker, StatePacker, load_arm, point_stamped
+from .interface import PLANT_PARAMS, DeflectionPacker, StatePacker, load_arm
 from .loop import LoopConfig, PlantLoop
 from .markers import arm_marker_array
 from .model import ArmModel
@@ -88,6 +88,7 @@ class PlantNode(FlexNode):
             envelope=Envelope.from_params(params, self.p("tracking_error_max"))), self)
         self.packer = StatePacker(params.modes, params.k_s)
         self.deflection_packer = DeflectionPacker(params.modes, self.sim.tip_deflections)
+        self._point = PointStampedLayout("base")
         self._clock_every = max(1, int(round(self.p("clock_period") / self.control_period)))
         self._monitor_every = max(1, int(round(self.p("monitor_period")
                                                / self.control_period)))
@@ -181,11 +182,12 @@ class PlantNode(FlexNode):
         if resend:
             return
         if k % self._clock_every == 0:
-            self.clock_pub.publish(ClockMsg(clock=ns_to_stamp(stamp_ns)))
-        if k % self._monitor_every == 0:
-            self.tip1_pub.publish(point_stamped(self.sim.link1_tip_position(x), stamp_ns))
-            self.tip_pub.publish(point_stamped(self.sim.tip_position(x), stamp_ns))
-            self.deflection_pub.publish(self.deflection_packer.pack(x, stamp_ns))
+            self.clock_pub.publish(clock_bytes(stamp_ns))
+        if k % self._monitor_every == 0:  # serialized too: the chained bag writes the bytes
+            self.tip1_pub.publish(self._point.encode(stamp_ns,
+                                                     *self.sim.link1_tip_position(x)))
+            self.tip_pub.publish(self._point.encode(stamp_ns, *self.sim.tip_position(x)))
+            self.deflection_pub.publish(self.deflection_packer.encode(x, stamp_ns))
         if k % self._marker_every == 0:
             self.marker_pub.publish(arm_marker_array(self.model, x, stamp_ns))
 
