@@ -29,7 +29,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from flex_bringup.chain_kernels_layout import (
     END_CHAIN,
@@ -37,6 +40,7 @@ from flex_bringup.chain_kernels_layout import (
     END_SIMULATION,
     END_SLEW,
     END_STATE,
+    END_STOPPED,
     END_TORQUE,
     F_FAST,
     F_SLOW_INPUT,
@@ -47,7 +51,24 @@ from flex_bringup.chain_kernels_layout import (
     F_TRAJECTORY,
     FAST_NONE,
     OK,
+    S_DROPPED,
+    S_LIMITED,
+    S_MISSED,
+    S_OVERRUNS,
+    S_SLEW_RUN,
+    S_SLEWED,
+    S_STEPS,
+    S_T_END,
+    S_T_FIRST,
     SLOW_NN,
+    ST_ANSWERED,
+    ST_CHAIN,
+    ST_HAS_STATE,
+    ST_INTERVAL,
+    ST_K,
+    ST_LATENCY,
+    ST_T0,
+    ST_WORK,
 )
 from flex_fast_hinf.kernels import fast_step_kernel
 from flex_plant_sim.compiled import (
@@ -354,3 +375,304 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
         _outputs(p_plant, x, k, EN, TIPS)
         if not state_within(x, m, TIPS[k, 2:4], env[1:5]):
             return k + 1, k, END_STATE, 0
+
+
+# ---------------------------------------------------------------------------- real time
+# The chained loop's clock and sleep, without the GIL: clock_gettime and clock_nanosleep
+# (CLOCK_MONOTONIC, the clock of time.monotonic_ns) called from compiled code. numba offers
+# no clock; an intrinsic declaring the C functions by name keeps the machine code cacheable
+# (the symbols are resolved when the cache is loaded, as for libm's).
+_CLOCK_MONOTONIC = 1
+_TIMER_ABSTIME = 1
+
+
+def _timespec_ptr(context, builder, arr_type, arr):
+    ary = context.make_array(arr_type)(context, builder, arr)
+    return builder.bitcast(ary.data, ir.IntType(8).as_pointer())
+
+
+@intrinsic
+def _clock_gettime(typingctx, buf):
+    """clock_gettime(CLOCK_MONOTONIC, buf) into an int64 array [sec, nsec]."""
+    if not (isinstance(buf, types.Array) and buf.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.IntType(32), [ir.IntType(32), ir.IntType(8).as_pointer()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_gettime")
+        clk = ir.Constant(ir.IntType(32), _CLOCK_MONOTONIC)
+        return builder.call(fn, [clk, _timespec_ptr(context, builder, signature.args[0],
+                                                    args[0])])
+
+    return types.int32(buf), codegen
+
+
+@intrinsic
+def _clock_sleep_until(typingctx, buf):
+    """clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, buf, NULL): sleep until [sec, nsec]."""
+    if not (isinstance(buf, types.Array) and buf.dtype == types.int64):
+        return None
+
+    def codegen(context, builder, signature, args):
+        i32, vp = ir.IntType(32), ir.IntType(8).as_pointer()
+        fnty = ir.FunctionType(i32, [i32, i32, vp, vp])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "clock_nanosleep")
+        return builder.call(fn, [ir.Constant(i32, _CLOCK_MONOTONIC),
+                                 ir.Constant(i32, _TIMER_ABSTIME),
+                                 _timespec_ptr(context, builder, signature.args[0], args[0]),
+                                 ir.Constant(vp, None)])
+
+    return types.int32(buf), codegen
+
+
+@intrinsic
+def _fence(typingctx):
+    """A full memory fence: the ring's rows are written before its head moves."""
+
+    def codegen(context, builder, signature, args):
+        builder.fence("seq_cst")
+        return context.get_dummy_value()
+
+    return types.none(), codegen
+
+
+@intrinsic
+def _volatile_load(typingctx, arr, i):
+    """arr[i] read from memory every time, an acquire load (another thread writes it)."""
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        return builder.load_atomic(ptr, "acquire", 8)
+
+    return arr.dtype(arr, i), codegen
+
+
+@intrinsic
+def _volatile_store(typingctx, arr, i, value):
+    """arr[i] = value, a release store (another thread reads it: what was written before
+    is visible to it first)."""
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, signature.args[0], ary, [args[1]])
+        val = context.cast(builder, args[2], signature.args[2], signature.args[0].dtype)
+        builder.store_atomic(val, ptr, "release", 8)
+        return context.get_dummy_value()
+
+    return types.none(arr, i, value), codegen
+
+
+@_jit
+def monotonic_ns(ts):
+    """The monotonic clock [ns] (``time.monotonic_ns``'s), read without the GIL."""
+    _clock_gettime(ts)
+    return ts[0] * 1_000_000_000 + ts[1]
+
+
+@_jit
+def _sleep_until(ts, t_ns):
+    ts[0] = t_ns // 1_000_000_000
+    ts[1] = t_ns % 1_000_000_000
+    _clock_sleep_until(ts)
+
+
+@_jit
+def _slot(head, tail, ctrl, cap, realtime, stats, ts):
+    """The ring row for the next record: realtime never waits (a full ring drops the record
+    into the spare row ``cap``, counted); lockstep waits for the consumer (-1: stopped)."""
+    while _volatile_load(head, 0) - _volatile_load(tail, 0) >= cap:
+        if realtime:
+            stats[S_DROPPED] += 1.0
+            return cap
+        if _volatile_load(ctrl, 0) != 0:
+            return -1
+        _sleep_until(ts, monotonic_ns(ts) + 200_000)
+    return _volatile_load(head, 0) % cap
+
+
+@_jit
+def _commit(head, row, cap):
+    if row < cap:  # not the spare row of a dropped record
+        _fence()
+        _volatile_store(head, 0, _volatile_load(head, 0) + 1)
+
+
+@_jit
+def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_plant,
+                 substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f, W, V,
+                 prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w,
+                 Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats):
+    """The chained deployment's loop from state ``k`` (already published) to the end of the
+    run, in one call without the GIL.
+
+    Per period (realtime: at each deadline of a steady ``period_ns`` schedule; lockstep: at
+    once): the plant steps with the chain's answer to its state (the rules of PlantLoop:
+    the envelope's torque check, saturation and slew, the slew-held stop, the state
+    envelope), then :func:`chain_period` answers the new state. Every state and answer
+    goes into the ring (``SX``, ``SUA``, ``SR``, ``ST``; ``head`` counts the records,
+    ``tail`` the ones the consumer took): in realtime a full ring drops the record
+    (counted), in lockstep the loop waits. ``ctrl[0] != 0`` stops it.
+
+    Parameters
+    ----------
+    realtime : bool
+    n_steps : int
+        Periods of the run (realtime ends after publishing state n_steps; lockstep after
+        answering it, as PlantLoop).
+    k : int
+        The published state's period; ``x`` (nx,) its state (updated in place to the last).
+    dt, loop_dt : float
+        The chain's and the plant loop's period [s]; ``period_ns`` the same [ns].
+    spin_ns : int
+        Spin on the clock this long before each deadline instead of sleeping [ns].
+    p_plant ... du, env
+        As :func:`offline_loop`. The torque applied over the period that ended at the
+        published state is read from the ring's spare row, ``SUA[cap]``.
+    traj ... limits
+        As :func:`chain_period`.
+    SX, SUA, SR, ST : ndarray (cap + 1, ...)
+        The ring (row ``cap`` is the spare row of dropped records).
+    head, tail, ctrl : ndarray int64 (1,)
+        Records written, records consumed, stop request.
+    stats : ndarray (S_SIZE,)
+        Counters (chain_kernels_layout.S_*), updated in place.
+
+    Returns
+    -------
+    end : int
+        How the run ended (END_* of chain_kernels_layout, END_STOPPED for a stop).
+    code : int
+        The chain's fault code (END_CHAIN), else 0.
+    k : int
+        The newest state's period.
+    """
+    cap = SX.shape[0] - 1
+    nx = x.shape[0]
+    m = (nx - 8) // 4
+    ts = np.zeros(2, dtype=np.int64)
+    h = loop_dt / substeps
+    ulim = np.empty(2)
+    u_applied = SUA[cap].copy()  # the caller puts the published state's torque there
+    slewed_run = int(stats[S_SLEW_RUN])
+    # ---- answer the published state
+    row = _slot(head, tail, ctrl, cap, realtime, stats, ts)
+    if row < 0:
+        return END_STOPPED, 0, k
+    t0 = monotonic_ns(ts)
+    code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i,
+                        p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits,
+                        SR[row])
+    t1 = monotonic_ns(ts)
+    stats[S_T_FIRST] = t1
+    ST[row, ST_K] = k
+    ST[row, ST_HAS_STATE] = 0
+    ST[row, ST_ANSWERED] = 1 if code == OK else 0
+    ST[row, ST_INTERVAL] = 0
+    ST[row, ST_LATENCY] = t1 - t0
+    ST[row, ST_WORK] = t1 - t0
+    ST[row, ST_CHAIN] = t1 - t0
+    ST[row, ST_T0] = t0
+    _commit(head, row, cap)
+    if code != OK:
+        stats[S_T_END] = t1
+        return END_CHAIN, code, k
+    u = SR[row, 10:12].copy()
+    deadline = t1
+    last_tick = -1
+    while True:
+        if _volatile_load(ctrl, 0) != 0:
+            stats[S_T_END] = monotonic_ns(ts)
+            return END_STOPPED, 0, k
+        interval = 0
+        if realtime:
+            deadline += period_ns
+            now = monotonic_ns(ts)
+            if deadline - now > spin_ns:
+                _sleep_until(ts, deadline - spin_ns)
+            while monotonic_ns(ts) < deadline:
+                pass
+            t0 = monotonic_ns(ts)
+            if t0 - deadline > period_ns:  # overrun: do not try to catch up
+                deadline = t0
+            if last_tick >= 0:
+                interval = t0 - last_tick
+                if interval > 1.5 * period_ns:
+                    stats[S_OVERRUNS] += 1.0
+                    stats[S_MISSED] += round(interval / period_ns) - 1
+            last_tick = t0
+        else:
+            t0 = monotonic_ns(ts)
+        # ---- the plant: limits, step, envelope (PlantLoop._advance)
+        if not torque_within(u, env[0]):
+            stats[S_T_END] = t0
+            return END_TORQUE, 0, k
+        slewed = limit_into(u, u_applied, torque_max, du, ulim)
+        stats[S_LIMITED] += 1.0
+        if slewed:
+            slewed_run += 1
+            stats[S_SLEWED] += 1.0
+        else:
+            slewed_run = 0
+        stats[S_SLEW_RUN] = slewed_run
+        if slewed_run * loop_dt >= env[5]:
+            stats[S_T_END] = t0
+            return END_SLEW, 0, k
+        u_int = ulim.copy()
+        if plant_limit < math.inf:
+            for i in range(2):
+                u_int[i] = min(max(u_int[i], -plant_limit), plant_limit)
+        xn = zoh_rk4(p_plant, x, u_int, h, substeps)
+        if not all_finite(xn):
+            stats[S_T_END] = t0
+            return END_SIMULATION, 0, k
+        for i in range(nx):
+            x[i] = xn[i]
+        u_applied[0] = ulim[0]
+        u_applied[1] = ulim[1]
+        k += 1
+        stats[S_STEPS] += 1.0
+        row = _slot(head, tail, ctrl, cap, realtime, stats, ts)
+        if row < 0:
+            stats[S_T_END] = monotonic_ns(ts)
+            return END_STOPPED, 0, k
+        for i in range(nx):
+            SX[row, i] = x[i]
+        SUA[row, 0] = u_applied[0]
+        SUA[row, 1] = u_applied[1]
+        ST[row, ST_K] = k
+        ST[row, ST_HAS_STATE] = 1
+        ST[row, ST_ANSWERED] = 0
+        ST[row, ST_INTERVAL] = interval
+        ST[row, ST_T0] = t0
+        v = tip_deflections(p_plant, x)
+        ended = -1
+        if not state_within(x, m, v, env[1:5]):
+            ended = END_STATE
+        elif realtime and k >= n_steps:
+            ended = END_FINISHED
+        if ended >= 0:
+            for i in range(SR.shape[1]):
+                SR[row, i] = np.nan
+            t2 = monotonic_ns(ts)
+            ST[row, ST_WORK] = t2 - t0
+            _commit(head, row, cap)
+            stats[S_T_END] = t2
+            return ended, 0, k
+        # ---- the chain answers the new state
+        t1 = monotonic_ns(ts)
+        code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow,
+                            fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
+                            Gam, limits, SR[row])
+        t2 = monotonic_ns(ts)
+        ST[row, ST_ANSWERED] = 1 if code == OK else 0
+        ST[row, ST_LATENCY] = t2 - t1
+        ST[row, ST_CHAIN] = t2 - t1
+        ST[row, ST_WORK] = t2 - t0
+        _commit(head, row, cap)
+        if code != OK:
+            stats[S_T_END] = t2
+            return END_CHAIN, code, k
+        if not realtime and k >= n_steps:
+            stats[S_T_END] = t2
+            return END_FINISHED, 0, k
+        u[0] = SR[row, 10]
+        u[1] = SR[row, 11]

@@ -39,6 +39,7 @@ import sys
 import threading
 import time
 
+import numpy as np
 import rclpy
 
 from flex_msgs_util.bag.cdr import serialize
@@ -47,6 +48,7 @@ from flex_msgs_util.names import NODES, RECORDER
 from flex_msgs_util.node import apply_realtime, make_executor, one_line
 from flex_msgs_util.stats import DurationStats
 
+from . import chain_kernels_layout as _L
 from .chain import ChainFault, ControlChain
 from .stack import build_nodes, process_main, settle_recorder
 
@@ -73,6 +75,9 @@ SPIN_NS = 150_000
 SYNC_PERIODS = 50
 #: The plant's topics the publisher side sends with the control topics (the rest: monitor).
 _CONTROL = {"state_pub"}
+#: Records the compiled loop's ring holds (then realtime drops, lockstep waits): 65 s at
+#: 1 kHz, 13 s at 5 kHz.
+RING_RECORDS = 65_536
 
 
 class _Tap:
@@ -149,7 +154,11 @@ class ChainedStack:
         self.chain_work = DurationStats()  # the chain's CPU per period (thread time) [ns]
         self.period_cpu = DurationStats()  # the loop thread's CPU per period [ns]
         self._stop = threading.Event()
+        self._done = threading.Event()  # the loop thread has finished (and said how)
         self._tap(nodes)
+        self.ring = None
+        if self.compiled and getattr(plant.sim, "arm", None) is not None:
+            self.ring = _Ring(self)
         # The EventsExecutor of rclpy 7.1.6 has no guard conditions: a 1 ms steady timer on
         # the executor thread drains the queue instead.
         self._drain_timer = plant.create_timer(DRAIN_PERIOD_S, self.drain, clock=plant.steady)
@@ -180,12 +189,36 @@ class ChainedStack:
             setattr(node, attr, _Tap(pub, self, control))
 
     # ------------------------------------------------------------------ publisher side
+    def _send_state(self, state, behind: bool) -> bool:
+        """Emit one state (k, stamp, x, u_applied, resend): into the bag, and to DDS when
+        due and not behind. Returns whether its control topic was sent."""
+        self.stamp = state[1]
+        due = not behind and state[0] % self.publish_every == 0
+        self.send[0], self.send[1] = not behind, due
+        self.plant.emit_state(*state)
+        return due
+
+    def _send_answer(self, answer, behind: bool) -> bool:
+        """Emit the reference, ū, u_f and u answering a state (stamp, ref, u_bar, u_f, u)."""
+        nodes = self.nodes
+        stamp, ref, u_bar, u_f, u = answer
+        self.stamp = stamp
+        due = not behind and (stamp // self.plant.period_ns) % self.publish_every == 0
+        self.send[0], self.send[1] = not behind, due
+        nodes["trajectory"].emit(stamp, ref)
+        for name, value in (("slow_controller", u_bar), ("fast_controller", u_f),
+                            ("torque_summer", u)):
+            nodes[name].out_pub.publish(nodes[name].pack(stamp, value))
+        return due
+
     def drain(self) -> None:
-        """Write and send what the loop queued, period by period: the state, then the
+        """Write and send what the loop recorded, period by period: the state, then the
         reference, ū, u_f and u answering it (runs on the executor thread)."""
-        plant, nodes = self.plant, self.nodes
+        if self.ring is not None:
+            self.ring.drain(self)
+            return
+        plant = self.plant
         lockstep = plant.lockstep
-        period_ns = plant.period_ns
         # At most what was queued when the call began: the loop keeps adding, and one call
         # must end (the executor thread also serves signals, parameters and diagnostics).
         for _ in range(len(self.periods)):
@@ -193,57 +226,39 @@ class ChainedStack:
             behind = not lockstep and len(self.periods) > REALTIME_BACKLOG
             sent = False
             for state in states:
-                self.stamp = state[1]
-                due = not behind and state[0] % self.publish_every == 0
-                self.send[0], self.send[1] = not behind, due
-                sent |= due
-                plant.emit_state(*state)
+                sent |= self._send_state(state, behind)
             if answer is not None:
-                stamp, ref, u_bar, u_f, u = answer
-                self.stamp = stamp
-                due = not behind and (stamp // period_ns) % self.publish_every == 0
-                self.send[0], self.send[1] = not behind, due
-                sent |= due
-                nodes["trajectory"].emit(stamp, ref)
-                for name, value in (("slow_controller", u_bar), ("fast_controller", u_f),
-                                    ("torque_summer", u)):
-                    nodes[name].out_pub.publish(nodes[name].pack(stamp, value))
+                sent |= self._send_answer(answer, behind)
             self.published += int(sent)
             self.dropped += int(behind)
         if not self.alive:  # the loop ended: the last state(s), never answered
             while plant.outbox:
-                state = plant.outbox.popleft()
-                self.stamp = state[1]
-                self.send[0], self.send[1] = True, True
-                plant.emit_state(*state)
+                self._send_state(plant.outbox.popleft(), False)
 
     def flush(self) -> None:
-        """Write every queued record into the bag without sending it (a stop: the bag
-        stays complete, DDS gets nothing more; what is not sent is counted as dropped)."""
-        self.dropped += len(self.periods)
+        """Write every record not yet written into the bag without sending it (a stop: the
+        bag stays complete, DDS gets nothing more; what is not sent is counted as
+        dropped)."""
         publish_every, self.publish_every = self.publish_every, 0
         try:
+            if self.ring is not None:
+                self.ring.drain(self, send=False)
+                return
+            self.dropped += len(self.periods)
             while self.periods or self.plant.outbox:
                 states, answer = (self.periods.popleft() if self.periods
                                   else ([self.plant.outbox.popleft()], None))
-                self.send[0] = self.send[1] = False
                 for state in states:
-                    self.stamp = state[1]
-                    self.plant.emit_state(*state)
+                    self._send_state(state, True)
                 if answer is not None:
-                    stamp, ref, u_bar, u_f, u = answer
-                    self.stamp = stamp
-                    self.nodes["trajectory"].emit(stamp, ref)
-                    for name, value in (("slow_controller", u_bar), ("fast_controller", u_f),
-                                        ("torque_summer", u)):
-                        self.nodes[name].out_pub.publish(self.nodes[name].pack(stamp, value))
+                    self._send_answer(answer, True)
         finally:
             self.publish_every = publish_every
 
     @property
     def answers(self):
-        """What the publisher side has still to send (periods)."""
-        return self.periods
+        """What the publisher side has still to send (periods; a sized container)."""
+        return self.ring.pending() if self.ring is not None else self.periods
 
     def _take_states(self) -> list:
         outbox, states = self.plant.outbox, []
@@ -335,6 +350,9 @@ class ChainedStack:
                               else plant.missing(), time.monotonic_ns())
                 if not loop.running:
                     time.sleep(0.02)
+            if self.ring is not None and loop.running:
+                self.ring.run(self)
+                return
             if loop.lockstep:
                 while loop.running and not self._stop.is_set():
                     c0 = time.thread_time_ns()
@@ -365,6 +383,7 @@ class ChainedStack:
         finally:
             if self.compiled:
                 self.chain.sync_back()
+            self._done.set()
 
     def _recorder_missing(self) -> list:
         """The in-process recorder's subscription to the diagnostics, until it is matched."""
@@ -383,6 +402,8 @@ class ChainedStack:
     def stop(self) -> None:
         """Stop the loop thread (the plant loop ends as stopped if it was running)."""
         self._stop.set()
+        if self.ring is not None:
+            self.ring.ctrl[0] = 1
         if self._thread is not None:
             self._thread.join(timeout=5.0)
         self.plant.loop.stop(time.monotonic_ns())
@@ -394,7 +415,10 @@ class ChainedStack:
 
     def stats(self) -> dict:
         """The publisher side's and the loop's figures (for the run's summary)."""
-        out = {"compiled_chain": self.compiled, "publish_rate_hz": self.publish_rate,
+        if self.ring is not None:
+            self.records_dropped = int(self.ring.stats[_L.S_DROPPED])
+        out = {"compiled_chain": self.compiled, "compiled_loop": self.ring is not None,
+               "publish_rate_hz": self.publish_rate,
                "published_periods": self.published, "publish_dropped": self.dropped,
                "records_written": self.records, "records_dropped": self.records_dropped,
                "recorded_in_process": self.recorder is not None}
@@ -407,6 +431,189 @@ class ChainedStack:
         if self.loop_work.count:
             out["loop_work_ms"] = self.loop_work.summary_ms()
         return out
+
+
+
+class _Ring:
+    """The chained loop compiled end to end (:func:`chain_kernels.chained_loop`): its
+    records ring and the Python around it.
+
+    The loop thread calls the kernel once for the whole run; the kernel keeps the deadlines
+    with the monotonic clock and steps the plant and the chain without the GIL, so nothing
+    in Python (the bag's chunk flushes, publishing, the executor) can make it late. The
+    executor thread drains the ring (:meth:`drain`) into the bag, DDS, the nodes' histories
+    and the plant loop's statistics; when the kernel returns, the loop thread waits for the
+    drain and ends the plant loop with the outcome, in the words of PlantLoop.
+    """
+
+    def __init__(self, stack, capacity: int | None = None):
+        plant = stack.plant
+        nx = plant.model.nx
+        # lockstep: the publisher side's backlog bounds the loop, as the Python loop's queue
+        # did (the loop waits: the run's pace is what writing and publishing allow)
+        self.cap = int(capacity or (QUEUE_PERIODS if plant.lockstep else RING_RECORDS))
+        self.SX = np.zeros((self.cap + 1, nx))
+        self.SUA = np.zeros((self.cap + 1, 2))
+        self.SR = np.full((self.cap + 1, _L.OUT_SIZE), np.nan)
+        self.ST = np.zeros((self.cap + 1, _L.ST_SIZE), dtype=np.int64)
+        self.head = np.zeros(1, dtype=np.int64)
+        self.tail = np.zeros(1, dtype=np.int64)
+        self.ctrl = np.zeros(1, dtype=np.int64)
+        self.stats = np.zeros(_L.S_SIZE)
+        self.taken = 0  # records drained
+        self.ended = None  # (end, code, k) once the kernel returned
+
+    def pending(self) -> range:
+        """Records written and not yet drained (a sized range)."""
+        return range(self.taken, int(self.head[0]))
+
+    # ------------------------------------------------------------------ the loop thread
+    def run(self, stack) -> None:
+        """Run the kernel for the whole run, then end the plant loop (the loop thread)."""
+        from .compiled_chain import kernels
+
+        plant = stack.plant
+        loop, sim = plant.loop, plant.sim
+        env = loop.cfg.envelope
+        stop = env.stop_on_saturation
+        env_arr = np.array([env.torque if stop else np.inf, env.theta, env.speed,
+                            env.deflection, env.tip_deflection,
+                            env.slew_limited_s if stop else np.inf, 0.0])
+        self.SUA[self.cap] = loop.u_applied
+        self.stats[_L.S_SLEW_RUN] = loop._slewed_run
+        x = np.ascontiguousarray(sim.x, dtype=np.float64).copy()
+        loop_dt = loop.dt
+        steps = loop.cfg.steps if loop.cfg.steps is not None else 2**62
+        limit = sim.torque_limit
+        stack.chain.arrays.load()
+        self.ended = kernels().chained_loop(
+            not loop.lockstep, int(steps), int(loop.k), x, float(stack.chain.dt), loop_dt,
+            int(loop.period_ns), int(SPIN_NS), sim.arm.p, int(sim.substeps),
+            np.inf if limit is None else float(limit), float(loop.cfg.torque_max),
+            float(loop.cfg.torque_rate_max) * loop_dt, env_arr, *stack.chain.arrays.args(),
+            self.SX, self.SUA, self.SR, self.ST, self.head, self.tail, self.ctrl, self.stats)
+        end, code, k = self.ended
+        stack.chain.sync_back()
+        deadline = time.monotonic() + 10.0  # the executor thread drains what is left
+        while (self.taken < int(self.head[0]) and time.monotonic() < deadline
+               and not self.ctrl[0]):  # a stop: the caller drains (ChainedStack.flush)
+            time.sleep(0.002)
+        self._finish(stack, end, code, k, x)
+
+    def _finish(self, stack, end, code, k, x) -> None:
+        """The plant loop's state and outcome after the kernel (PlantLoop's texts)."""
+        plant = stack.plant
+        loop, sim = plant.loop, plant.sim
+        st = self.stats
+        loop.k = int(k)
+        sim.x = x.copy()
+        row = (int(self.head[0]) - 1) % self.cap
+        loop.u_applied = self.SUA[row].copy() if self.ST[row, _L.ST_HAS_STATE] else \
+            loop.u_applied
+        loop._slewed_run = int(st[_L.S_SLEW_RUN])
+        for key, index in (("steps", _L.S_STEPS), ("overruns", _L.S_OVERRUNS),
+                           ("missed_periods", _L.S_MISSED), ("slew_limited", _L.S_SLEWED),
+                           ("limited", _L.S_LIMITED)):
+            loop.counts[key] = int(st[index])
+        if not loop.lockstep:
+            loop._armed = True
+            loop.t_start_ns = int(st[_L.S_T_FIRST])
+        t_end = int(st[_L.S_T_END]) or time.monotonic_ns()
+        env = loop.cfg.envelope
+        cause = ""
+        if end == _L.END_FINISHED:
+            loop._end("finished", "", t_end)
+            return
+        if end == _L.END_STOPPED:
+            loop.stop(t_end)
+            return
+        if end == _L.END_CHAIN:
+            from .compiled_chain import fault
+
+            exc = fault(code, stack.chain.arrays, x, plant.model.m, k * stack.chain.dt,
+                        stack.chain.dt, env, stack.chain.summer, self.SR[row])
+            node = stack.nodes.get(exc.source)
+            if node is not None and exc.source != "plant":
+                node.report_fault(exc.reason)
+            loop.on_fault(exc.reason, exc.source, t_end)
+            return
+        if end == _L.END_TORQUE:
+            last = (int(self.head[0]) - 1) % self.cap
+            cause = env.check_torque(self.SR[last, 10:12])
+        elif end == _L.END_SLEW:
+            cause = (f"torque held by the {loop.cfg.torque_rate_max:g} N m/s slew-rate limit "
+                     f"for {env.slew_limited_s:g} s (the loop is bounded only by the "
+                     "actuator)")
+        elif end == _L.END_SIMULATION:
+            cause = (f"simulation: state became non-finite at t = "
+                     f"{(k + 1) * loop.dt:.6f} s")
+        elif end == _L.END_STATE:
+            cause = env.check_state(x, plant.model.m, sim.tip_deflections(x))
+        loop._end("diverged", cause, t_end)
+
+    # ------------------------------------------------------------------ the executor
+    def drain(self, stack, send: bool = True) -> None:
+        """Write (and, with ``send``, publish) the records the kernel made since the last
+        call, and note them where the Python loop would have: the nodes' histories and
+        counters, the plant loop's latency, jitter, lags and published count."""
+        plant = stack.plant
+        loop = plant.loop
+        outbox = plant.outbox
+        while outbox:  # state 0, published by the plant loop before the kernel started
+            stack._send_state(outbox.popleft(), not send)
+        head = int(self.head[0])
+        lockstep = plant.lockstep
+        period_ns = plant.period_ns
+        dt = stack.chain.dt
+        keep = plant.keep_history
+        from flex_trajectory.core import Reference
+
+        last_row = None
+        for j in range(self.taken, head):
+            row = j % self.cap
+            st = self.ST[row]
+            k = int(st[_L.ST_K])
+            stamp = k * period_ns
+            behind = (not send) or (not lockstep and head - j > REALTIME_BACKLOG)
+            sent = False
+            if st[_L.ST_HAS_STATE]:
+                x = self.SX[row].copy()
+                ua = self.SUA[row].copy()
+                if keep:
+                    plant.history.append({"stamp": stamp, "x": x, "u_applied": ua})
+                plant.last_stamp_ns = stamp
+                loop.counts["published"] += 1
+                if not lockstep:
+                    interval = int(st[_L.ST_INTERVAL])
+                    if interval:
+                        loop.jitter.add(abs(interval - period_ns))
+                    loop.lag_counts[0] += 1  # stepped with the answer to its state
+                sent |= stack._send_state((k, stamp, x, ua, False), behind)
+            else:  # the state the loop started from, published before (the kernel has a copy)
+                x = plant.sim.x
+            if st[_L.ST_ANSWERED]:
+                out = self.SR[row]
+                t = k * dt
+                ref = Reference._trusted(t, out[0:2].copy(), out[2:4].copy(),
+                                         out[4:6].copy())
+                last = (ref, out[6:8].copy(), out[8:10].copy(), out[10:12].copy())
+                stack.chain.out[:] = out  # what _book reads
+                stack._book(stamp, last, x)
+                loop.latency.add(int(st[_L.ST_LATENCY]))
+                stack.chain_work.add(int(st[_L.ST_CHAIN]))
+                stack.period_cpu.add(int(st[_L.ST_WORK]))
+                if not lockstep:
+                    stack.loop_work.add(int(st[_L.ST_WORK]))
+                sent |= stack._send_answer((stamp, *last), behind)
+            stack.published += int(sent)
+            stack.dropped += int(behind)
+            last_row = row
+        self.taken = head
+        self.tail[0] = head  # the kernel may reuse these rows now
+        if last_row is not None and self.ended is None:  # live figures for diagnostics
+            loop.k = int(self.ST[last_row, _L.ST_K])
+            loop.counts["steps"] = int(self.stats[_L.S_STEPS])
+            loop.counts["overruns"] = int(self.stats[_L.S_OVERRUNS])
 
 
 def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,
