@@ -98,7 +98,8 @@ def cmd_design(a) -> int:
 
     p = _params(a.params)
     sp = design_model(p)
-    w = {"paper": HinfWeights.paper, "tuned": HinfWeights.tuned}[a.gains]()
+    w = {"paper": HinfWeights.paper, "tuned": HinfWeights.tuned,
+         "residual": HinfWeights.paper}[a.gains]()
     table = design_table(a.gains, p, n_grid=a.grid)
     out = {"theta2_rad": a.theta2, "weights": w.name, "mu": sp.mu, "epsilon": sp.epsilon,
            "grid": table}

@@ -40,8 +40,12 @@ from .design import (
     design_model,
 )
 
-__all__ = ["FastHinfController", "FastLQRController", "Manifold", "NoFastController",
-           "make_fast_controller"]
+__all__ = ["HINF_SETS", "FastHinfController", "FastLQRController", "Manifold",
+           "NoFastController", "make_fast_controller"]
+
+#: The named H∞ weight sets: 'paper' (faithful), 'tuned', and 'residual' (the faithful
+#: weights, the fast part of the residual set).
+HINF_SETS = ("paper", "tuned", "residual")
 
 
 class Manifold:
@@ -330,20 +334,21 @@ def make_fast_controller(kind: str, gains: str, params: ArmParams):
     ----------
     kind : {'hinf', 'lqr', 'none'}
         SNHC's H∞, SCLC's LQR, or no fast controller.
-    gains : {'paper', 'tuned'} or HinfWeights
+    gains : {'paper', 'tuned', 'residual'} or HinfWeights
         Weight set of the H∞ design (LQR has one documented set): 'paper' is the faithful
         set (:meth:`HinfWeights.paper`: the paper's weights in its fast time and scaled
-        states, K_m on the 6 measured states); an :class:`HinfWeights` is used as given
-        (e.g. :meth:`HinfWeights.paper_all_states` or :meth:`HinfWeights.paper_physical`).
+        states, K_m on the 6 measured states), and so is 'residual' (that set keeps the
+        faithful fast part); an :class:`HinfWeights` is used as given (e.g.
+        :meth:`HinfWeights.paper_all_states` or :meth:`HinfWeights.paper_physical`).
     params : ArmParams
         The arm the design believes in; ``modes`` = the plant's modes per link.
     """
     if kind == "hinf":
         if isinstance(gains, HinfWeights):
             return FastHinfController(params, gains)
-        if gains not in ("paper", "tuned"):
-            raise ValueError(f"gains: expected 'paper' or 'tuned', got {gains!r}")
-        w = HinfWeights.paper() if gains == "paper" else HinfWeights.tuned()
+        if gains not in HINF_SETS:
+            raise ValueError(f"gains: expected one of {', '.join(HINF_SETS)}, got {gains!r}")
+        w = HinfWeights.tuned() if gains == "tuned" else HinfWeights.paper()
         return FastHinfController(params, w)
     if kind == "lqr":
         return FastLQRController(params, LQRWeights())

@@ -580,8 +580,8 @@ def design_table(gains: str = "paper", params: ArmParams | None = None, n_grid: 
 
     Parameters
     ----------
-    gains : {'paper', 'tuned', 'paper_all_states', 'paper_physical'}
-        Weight set (ignored when ``weights`` is given).
+    gains : {'paper', 'tuned', 'residual', 'paper_all_states', 'paper_physical'}
+        Weight set (ignored when ``weights`` is given); 'residual' is the faithful set.
     params : ArmParams
         Nominal arm (default Table I); the design uses one mode per link, the "plant"
         columns use ``params.modes`` per link.
@@ -602,6 +602,7 @@ def design_table(gains: str = "paper", params: ArmParams | None = None, n_grid: 
     params = params if params is not None else ArmParams()
     if weights is None:
         makers = {"paper": HinfWeights.paper, "tuned": HinfWeights.tuned,
+                  "residual": HinfWeights.paper,
                   "paper_all_states": HinfWeights.paper_all_states,
                   "paper_physical": HinfWeights.paper_physical}
         if gains not in makers:

@@ -36,8 +36,9 @@ MODES = ("lockstep", "realtime")
 #: Deployments of the same node classes: one process per node over topics, every node in one
 #: process over topics, or one real-time loop calling the cores in sequence.
 DEPLOYMENTS = ("separate", "composed", "chained")
-#: Controller parameter sets: the paper's values as published, or ours (README).
-GAIN_SETS = ("paper", "tuned")
+#: Controller parameter sets: the paper's values as published, our tuned NN, and the residual
+#: NN on the nominal inverse dynamics with the faithful H∞ (README "Parameter sets").
+GAIN_SETS = ("paper", "tuned", "residual")
 #: Composite controllers: slow and fast parts.
 CONTROLLERS = {"snhc": ("nn", "hinf"), "sclc": ("computed_torque", "lqr")}
 #: Slow controllers (``pd``: the NN's PD + robust term with the network off, an ablation).

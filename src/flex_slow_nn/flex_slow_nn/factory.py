@@ -12,8 +12,14 @@ from flex_plant_sim.params import ArmParams
 from flex_plant_sim.singular import SingularPerturbation
 
 from .core import DEFAULT_V_INIT, ComputedTorqueController, NNController, NNGains
+from .residual import ResidualGains, ResidualNNController
 
-__all__ = ["FEEDBACK", "TUNED_NN_GAINS", "SensorView", "make_slow_controller", "nn_gains"]
+__all__ = ["FEEDBACK", "NN_GAIN_SETS", "TUNED_NN_GAINS", "SensorView", "make_slow_controller",
+           "nn_gains"]
+
+#: The named slow sets: the paper's NN, our tuned NN, and the residual NN on the nominal
+#: inverse dynamics (:mod:`flex_slow_nn.residual`).
+NN_GAIN_SETS = ("paper", "tuned", "residual")
 
 #: What the slow loop closes on (both are θ̄ to O(μ)): the link angle θ or the rotor angle α.
 FEEDBACK = ("link", "rotor")
@@ -37,24 +43,29 @@ TUNED_NN_GAINS = dict(K_D=(2.5, 2.5), K_z=(0.01, 0.01), Lambda=(1.5, 1.5), Z_M=1
 SCLC_OMEGA_N = 4.0
 
 
-def nn_gains(gains: str) -> NNGains:
-    """NN gains of the named set ('paper' or 'tuned')."""
+def nn_gains(gains: str) -> NNGains | ResidualGains:
+    """Gains of the named set: :class:`NNGains` for 'paper' and 'tuned',
+    :class:`~flex_slow_nn.residual.ResidualGains` for 'residual'."""
     if gains == "paper":
         return NNGains()
     if gains == "tuned":
         return NNGains(**TUNED_NN_GAINS)
-    raise ValueError(f"gains: expected 'paper' or 'tuned', got {gains!r}")
+    if gains == "residual":
+        return ResidualGains()
+    raise ValueError(f"gains: expected one of {', '.join(NN_GAIN_SETS)}, got {gains!r}")
 
 
 class SensorView:
     """The measured slow state a slow controller sees: ``theta``/``theta_dot`` are the link
-    angles [rad, rad/s] (``feedback='link'``) or the rotor angles α, α̇ (``'rotor'``).
+    angles [rad, rad/s] (``feedback='link'``) or the rotor angles α, α̇ (``'rotor'``);
+    ``alpha_dot`` is the rotor rate α̇ [rad/s] in both (the ``residual`` set's inner rate
+    loop reads it).
 
     Closed on θ the loop is non-collocated through the joint spring; closed on α it is
     collocated with the motor torque (docs/STUDY.md, "Sensor choice").
     """
 
-    __slots__ = ("theta", "theta_dot", "t")
+    __slots__ = ("theta", "theta_dot", "alpha_dot", "t")
 
     def __init__(self, state, feedback: str = "link"):
         if feedback == "link":
@@ -63,6 +74,7 @@ class SensorView:
             self.theta, self.theta_dot = state.alpha, state.alpha_dot
         else:
             raise ValueError(f"feedback: expected 'link' or 'rotor', got {feedback!r}")
+        self.alpha_dot = state.alpha_dot
         self.t = state.t
 
 
@@ -111,16 +123,33 @@ def make_slow_controller(kind: str, gains: str, params: ArmParams, **options):
     Parameters
     ----------
     kind : {'nn', 'computed_torque', 'pd'}
-    gains : {'paper', 'tuned'}
-        NN gain set (the computed-torque controller has one documented set).
+    gains : {'paper', 'tuned', 'residual'}
+        NN gain set (the computed-torque controller has one documented set). 'residual'
+        builds :class:`~flex_slow_nn.residual.ResidualNNController` on ``params`` (its
+        nominal inverse dynamics); with 'pd' it is that controller with the network off
+        (F = G = 0, V̂ = 0: the nominal part and the robust term).
     params : ArmParams
         The arm the controller believes in (its slow model uses it with one mode).
     **options
-        'nn' / 'pd': ``seed`` and ``v_init`` go to :class:`NNController` (random V̂(0));
-        any :class:`NNGains` field (``K_D``, ``Lambda``, ``F``, ``G``, ``kappa``, ...)
-        replaces that gain of the set. 'computed_torque': ``omega_n`` [rad/s] replaces
-        :data:`SCLC_OMEGA_N`. Anything else raises TypeError.
+        'nn' / 'pd': ``seed`` and ``v_init`` go to the controller (its V̂(0)); any field of
+        the set's gains (:class:`NNGains`: ``K_D``, ``Lambda``, ``F``, ``G``, ``kappa``,
+        ...; :class:`ResidualGains`: ``omega_n``, ``rate_mix``, ``F``, ``G``, ``kappa``,
+        ...) replaces that gain of the set. 'computed_torque': ``omega_n`` [rad/s]
+        replaces :data:`SCLC_OMEGA_N`. Anything else raises TypeError.
     """
+    if kind in ("nn", "pd") and gains == "residual":
+        g = nn_gains(gains)
+        fields = {f.name for f in dataclasses.fields(ResidualGains)}
+        ctor = {k: options.pop(k) for k in ("seed", "v_init") if k in options}
+        unknown = set(options) - fields
+        if unknown:
+            raise TypeError(f"make_slow_controller({kind!r}, 'residual'): unknown option(s) "
+                            f"{sorted(unknown)}")
+        g = dataclasses.replace(g, **options)
+        if kind == "pd":
+            g = dataclasses.replace(g, F=0.0, G=0.0, v_init=0.0)
+            ctor = {k: v for k, v in ctor.items() if k == "seed"}
+        return ResidualNNController(params, g, **ctor)
     if kind in ("nn", "pd"):
         g = nn_gains(gains)
         fields = {f.name for f in dataclasses.fields(NNGains)}
