@@ -37,6 +37,8 @@ __all__ = [
 ]
 
 N_JOINTS = 2
+#: The NN input layouts of :class:`NNGains` (``inputs``).
+NN_INPUTS = ("paper", "no_theta_d")
 N_INPUTS = 1 + 5 * N_JOINTS
 """Length of the NN input x = [1, e, e_dot, theta_d, theta_d_dot, theta_d_ddot] (11)."""
 
@@ -149,6 +151,10 @@ class NNGains:
         i.i.d. normal, drawn from the controller's seed), >= 0. Paper: 0 (weights start at
         zero, and then the hidden units stay identical: one neuron). Ŵ(0) = 0 always, so
         f̂ = 0 at the start and the first torque is the PD + robust term in every case.
+    inputs : {'paper', 'no_theta_d'}
+        The network input: the paper's x (default), or x with the absolute desired angles
+        θ_d replaced by zeros (an ablation of the study: does the absolute θ_d drive the
+        weights?).
 
     Raises
     ------
@@ -172,8 +178,12 @@ class NNGains:
     kappa: float = 1e-6
     hidden: int = 10
     v_init: float = 0.0
+    inputs: str = "paper"
 
     def __post_init__(self):
+        if self.inputs not in NN_INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(NN_INPUTS)}, got "
+                             f"{self.inputs!r}")
         for field in ("K_D", "K_z", "Lambda"):
             arr = _check(getattr(self, field), field, (N_JOINTS,), positive=True,
                          broadcast=True)
@@ -549,8 +559,8 @@ class NNController:
         e = pos - theta
         e_dot = vel - theta_dot
         e_f = e_dot + self._Lambda * e
-        x = nn_input(e, e_dot, pos, vel, acc)
         g = self._gains
+        x = nn_input(e, e_dot, pos if g.inputs == "paper" else 0.0 * pos, vel, acc)
         if self._kernel is not None:
             return self._step_compiled(x, e_f, dt)
         W, V = self._W, self._V

@@ -15,8 +15,10 @@ __all__ = [
     "BASELINE",
     "CONFIGS",
     "DT",
+    "MECHANISM",
     "PAPER_EFFECTIVE_GAIN",
     "PAPER_ROTOR",
+    "SETS",
     "Config",
     "make_stack",
 ]
@@ -43,7 +45,7 @@ class Config:
         Human label.
     slow : {'nn', 'computed_torque', 'pd'}
     fast : {'hinf', 'lqr', 'none'}
-    gains : {'paper', 'tuned'}
+    gains : {'paper', 'tuned', 'residual'}
         NN gain set.
     hinf : str
         H∞ weight set for ``fast == 'hinf'``: 'paper' (faithful: fast time, K_m on the 6
@@ -106,6 +108,43 @@ CONFIGS = (
            "computed_torque", "lqr"),
     Config("tuned_f100", "tuned SNHC with F = G = 100 (learning rate below its limit)", "nn",
            "hinf", seeded=True, slow_options=(("F", 100.0), ("G", 100.0))),
+    Config("residual", "residual SNHC: NN on the nominal inverse dynamics (reference inputs, "
+           "rotor-rate inner loop) + faithful paper H∞", "nn", "hinf", gains="residual",
+           hinf="paper", seeded=True),
+    Config("residual_nn_off", "ablation residual set with the NN off (nominal inverse "
+           "dynamics + robust term) + faithful paper H∞", "pd", "hinf", gains="residual",
+           hinf="paper"),
+    Config("residual_link_rate", "ablation residual set with the rate on θ̇ only (β = 0)",
+           "nn", "hinf", gains="residual", hinf="paper", seeded=True,
+           slow_options=(("rate_mix", 0.0),)),
+)
+
+#: The named sets of the issue-15 targets (study.json ``sets.<name>``): name -> its
+#: configuration in :data:`CONFIGS`.
+SETS = {"residual": "residual"}
+
+_F100 = (("F", 100.0), ("G", 100.0))
+#: Why learning fails across trials: the tuned SNHC with F = G = 100 and one piece changed
+#: at a time (repeated trials; docs/STUDY.md section 10).
+MECHANISM = (
+    Config("mech_base", "tuned SNHC, F = G = 100 (tuned H∞)", "nn", "hinf", seeded=True,
+           slow_options=_F100),
+    Config("mech_G0", "… hidden layer frozen (G = 0)", "nn", "hinf", seeded=True,
+           slow_options=(("F", 100.0), ("G", 0.0))),
+    Config("mech_v0_zero", "… V̂(0) = 0 (one neuron: a pure integral on e_f)", "nn", "hinf",
+           slow_options=_F100),
+    Config("mech_Kz_off", "… robust term off (K_z = 1e-9)", "nn", "hinf", seeded=True,
+           slow_options=(*_F100, ("K_z", 1e-9))),
+    Config("mech_kappa1", "… leakage κ = 1", "nn", "hinf", seeded=True,
+           slow_options=(*_F100, ("kappa", 1.0))),
+    Config("mech_no_theta_d", "… no absolute θ_d in the NN input", "nn", "hinf", seeded=True,
+           slow_options=(*_F100, ("inputs", "no_theta_d"))),
+    Config("mech_rotor", "… slow loop on the rotor angle α (collocated)", "nn", "hinf",
+           feedback="rotor", seeded=True, slow_options=_F100),
+    Config("mech_lqr", "… fast part LQR", "nn", "lqr", seeded=True, slow_options=_F100),
+    Config("mech_no_fast", "… no fast part", "nn", "none", seeded=True, slow_options=_F100),
+    Config("mech_hinf_paper", "… fast part the faithful paper H∞", "nn", "hinf",
+           hinf="paper", seeded=True, slow_options=_F100),
 )
 
 #: The paper's gains closed on the rotor angle at a sample period inside its sampled-data
@@ -117,7 +156,7 @@ PAPER_ROTOR = Config("paper_rotor_20us", "paper NN on the rotor angle + faithful
 
 def _by_name():
     extra = (BASELINE, PAPER_ROTOR)
-    return {c.name: c for c in (*CONFIGS, *extra)}
+    return {c.name: c for c in (*CONFIGS, *MECHANISM, *extra)}
 
 
 # ==========================================================================================

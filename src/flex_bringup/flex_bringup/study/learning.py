@@ -16,7 +16,7 @@ from .runs import _job, _run_pool
 from .tables import _spread
 from .trajectories import QuinticReference
 
-__all__ = ["lr_sweep", "repeated_trials"]
+__all__ = ["lr_sweep", "repeated_trials", "trial_probe"]
 
 
 # ==========================================================================================
@@ -26,7 +26,7 @@ def _learning_section(claim_runs, sec, P) -> dict:
     """Does the NN learn: weight norms, the share of ū from f̂, hidden-unit spread."""
     out = dict(configs={})
     for name in ("tuned", "tuned_v0_zero", "tuned_f100", "rotor", "nn_lqr", "nn_hinf_paper",
-                 "paper"):
+                 "paper", "residual", "residual_link_rate"):
         runs = claim_runs.get(name)
         if not runs:
             continue
@@ -90,6 +90,72 @@ def _lr_section(res: list[tuple]) -> dict:
     unstable = [r["F"] for r in rows if r["n_diverged"] > 0]
     return dict(rows=rows, largest_stable_F=max(stable) if stable else math.nan,
                 smallest_diverging_F=min(unstable) if unstable else math.nan)
+
+
+def trial_probe(probe_rows, windows) -> list[dict]:
+    """Per trial window (t0, t1), from the probe rows (t, ‖Ŵ‖, ‖V̂ − V̂(0)‖, spread,
+    velocity gain) of :class:`flex_bringup.study.runs._Probe`: ‖Ŵ‖ and ‖V̂ − V̂(0)‖ at the
+    trial's end and their maxima, the mean hidden-unit spread, and the largest velocity
+    gain the network added, max |∂f̂/∂ė| [N m s/rad]."""
+    arr = np.asarray(probe_rows, float).reshape(-1, 5)
+    out = []
+    for a, b in windows:
+        sel = (arr[:, 0] >= a) & (arr[:, 0] < b)
+        if not sel.any():
+            break
+        p = arr[sel]
+        out.append(dict(w_norm_end=float(p[-1, 1]), w_norm_max=float(np.nanmax(p[:, 1])),
+                        v_change_end=float(p[-1, 2]), v_change_max=float(np.nanmax(p[:, 2])),
+                        hidden_spread_mean=float(np.nanmean(p[:, 3])),
+                        nn_velocity_gain_max=float(np.nanmax(p[:, 4]))))
+    return out
+
+
+def _oscillation(series, t_end, span=4.0):
+    """Dominant angular frequency [rad/s] of e1 over the last ``span`` s before ``t_end``
+    (detrended; NaN when too short)."""
+    t = np.asarray(series["t"], float)
+    e = np.asarray(series["e"], float)[:, 0]
+    sel = (t > t_end - span) & (t < t_end) & np.isfinite(e)
+    if sel.sum() < 32:
+        return math.nan
+    y = e[sel] - np.polyval(np.polyfit(t[sel], e[sel], 2), t[sel])
+    spec = np.abs(np.fft.rfft(y * np.hanning(y.size)))
+    f = np.fft.rfftfreq(y.size, float(t[1] - t[0]))
+    return float(2 * math.pi * f[1 + int(np.argmax(spec[1:]))])
+
+
+def _mechanism_section(res, lin, P) -> dict:
+    """Why learning fails across trials: per ablation of :data:`~flex_bringup.study.configs.
+    MECHANISM` the per-trial tracking error, weight norms, f̂ share, hidden-unit spread and
+    the velocity gain the network adds, the outcome, the frequency of the growing
+    oscillation, and the integral-action analysis (:func:`~flex_bringup.study.linear.
+    integral_action`)."""
+    from .configs import _by_name
+    from .trajectories import RepeatedTrajectory
+
+    cfg = _by_name()
+    spec = P["mech_trials"]
+    traj = RepeatedTrajectory(spec["repeat"], spec["t_move"], spec["t_hold"])
+    out = dict(spec=spec, configs={}, integral_action=lin)
+    for job, r in res:
+        name = job["key"]
+        rows = [dict(t) for t in (r.get("trials") or [])]
+        probe = trial_probe(r.get("probe") or [], traj.trial_windows())
+        for t, p in zip(rows, probe, strict=False):
+            t.update(p)
+        m = r.get("metrics") or {}
+        t_end = m.get("t_diverged_s") if m.get("diverged") else traj.duration
+        d = dict(label=cfg[name].label, trials=rows, error=r["error"],
+                 outcome=m.get("outcome", "error"), cause=m.get("cause"),
+                 t_event_s=m.get("t_diverged_s"),
+                 oscillation_rad_s=(_oscillation(r["series"], t_end or traj.duration)
+                                    if r.get("series") else math.nan))
+        done = [t for t in rows if t["complete"]]
+        if done:
+            d["e1_first_rad"], d["e1_last_rad"] = done[0]["e1_rms_rad"], done[-1]["e1_rms_rad"]
+        out["configs"][name] = d
+    return out
 
 
 def _trials_section(res, P) -> dict:

@@ -17,14 +17,20 @@ from .configs import DT, PAPER_EFFECTIVE_GAIN, Config, _by_name, _hinf_weights, 
 from .trajectories import _Ref
 
 __all__ = [
+    "SET_POSTURES",
     "continuous_poles",
     "discrete_eigs",
+    "integral_action",
     "linearise_loop",
     "mapping_check",
     "sensor_curves",
     "sensor_margins",
+    "set_margins",
     "slowest_pole",
 ]
+
+#: Postures θ2 [rad] of the margins of a named set: the scenario's range 0 … π/6 and beyond.
+SET_POSTURES = tuple(k * math.pi / 12 for k in (0, 1, 2, 3, 4, 6, 8, 10, 12))
 
 
 # ==========================================================================================
@@ -422,4 +428,117 @@ def _config_poles(names, theta2: float = math.pi / 6, scan=(0.0, math.pi / 6, ma
                              at_rad_s=float(abs(pc[k])), sampled_radius=rr))
         sp["posture_scan"] = rows
         out[n] = sp
+    return out
+
+
+# ==========================================================================================
+# the margins of a named set, and the integral action of the NN's output layer
+# ==========================================================================================
+def set_margins(config: str = "residual", postures=SET_POSTURES, periods=(1e-3, 2e-3),
+                h_max: float = 2e-2) -> dict:
+    """Stability margins of configuration ``config`` (:data:`~flex_bringup.study.configs.
+    CONFIGS`) linearised at rest at θ = [0, θ2] for each posture (:func:`linearise_loop`;
+    the network at its initial weights: for the residual set f̂ and its Jacobian vanish
+    there, so this is the loop exactly).
+
+    Per posture: the continuous loop's max Re λ [1/s] and its |λ| [rad/s]; for each period
+    h in ``periods`` the sampled spectral radius, and with one period of delay; the gain
+    margin, the factor by which the whole slow feedback ∂ū/∂x can be scaled before the loop
+    is unstable (:func:`_gain_limit` on the factor; continuous and sampled at the first
+    period; inf when stable up to 1e4), and the lower one (the factor below which it is
+    unstable, 0 when stable down to 1e-2); and ``h_limit_s``, the largest period up to
+    ``h_max`` that keeps the sampled loop stable (:func:`_period_limit`).
+    """
+    from .configs import _by_name
+
+    stack = make_stack(_by_name()[config], seed=0)
+    rows = []
+    for t2 in postures:
+        lin = linearise_loop(stack, t2)
+        pc = continuous_poles(lin)
+        k = int(np.argmax(pc.real))
+        row = dict(theta2_rad=float(t2), continuous_max_re_per_s=float(pc[k].real),
+                   continuous_at_rad_s=float(abs(pc[k])))
+        for h in periods:
+            tag = f"{1e3 * h:g}ms"
+            r, g = _growth(discrete_eigs(lin, h), h)
+            row[f"radius_{tag}"], row[f"growth_{tag}_per_s"] = r, g
+            row[f"radius_delay1_{tag}"] = _growth(discrete_eigs(lin, h, delay=1), h)[0]
+        up_c, w_c = _gain_limit(lin, 1.0)
+        up_s, w_s = _gain_limit(lin, 1.0, h=periods[0])
+        row.update(gain_margin_continuous=up_c, gain_margin_continuous_at_rad_s=w_c,
+                   gain_margin_sampled=up_s, gain_margin_sampled_at_rad_s=w_s,
+                   h_limit_s=_period_limit(lin, 1.0, h_hi=h_max))
+        rows.append(row)
+    tags = [f"{1e3 * h:g}ms" for h in periods]
+    return dict(name=config, postures_rad=[float(t) for t in postures],
+                periods_s=[float(h) for h in periods], h_max_s=float(h_max), rows=rows,
+                max_continuous_re_per_s=max(r["continuous_max_re_per_s"] for r in rows),
+                max_radius={t: max(r[f"radius_{t}"] for r in rows) for t in tags},
+                max_radius_delay1={t: max(r[f"radius_delay1_{t}"] for r in rows)
+                                   for t in tags},
+                min_gain_margin_sampled=min(r["gain_margin_sampled"] for r in rows),
+                min_h_limit_s=min(r["h_limit_s"] for r in rows))
+
+
+#: The loops of :func:`integral_action`: name -> (slow kind, gains, fast, H∞ set, Λ).
+INTEGRAL_LOOPS = {
+    "nn_pd_tuned_hinf": ("pd", "tuned", "hinf", "tuned", 1.5),
+    "nn_pd_paper_hinf": ("pd", "tuned", "hinf", "paper", 1.5),
+    "nn_pd_lqr": ("pd", "tuned", "lqr", "tuned", 1.5),
+    "nn_pd_no_fast": ("pd", "tuned", "none", "tuned", 1.5),
+    "ct_paper_hinf": ("computed_torque", "tuned", "hinf", "paper", 4.0),
+    "ct_lqr": ("computed_torque", "tuned", "lqr", "tuned", 4.0),
+}
+
+
+def _integral_poles(lin, K_I: float, Lam: float) -> np.ndarray:
+    """Continuous poles of the loop of :func:`linearise_loop` with ū = S x + K_I z and
+    ż = e_f = −(θ̇ + Λ θ) (+ the reference's constant): the output layer of the NN with a
+    frozen σ̂, whose f̂ integrates e_f with the gain K_I = F ‖σ̂‖²."""
+    A, B, S = lin["A"], lin["B"], lin["S"]
+    nx, n_w = A.shape[0], lin["n_w"]
+    C = np.zeros((2, nx))
+    half = nx // 2
+    C[0, 0] = C[1, 1] = -Lam
+    C[0, half] = C[1, half + 1] = -1.0
+    Sz = np.hstack([S, np.zeros((2, n_w)), K_I * np.eye(2)])
+    Ex = np.hstack([np.eye(nx), np.zeros((nx, n_w + 2))])
+    Ew = np.hstack([np.zeros((n_w, nx)), np.eye(n_w), np.zeros((n_w, 2))])
+    uf = lin["FX"] @ Ex + lin["FU"] @ Sz + lin["FW"] @ Ew
+    y = lin["YX"] @ Ex + lin["YU"] @ Sz
+    rows = [A @ Ex + B @ (Sz + uf)]
+    if n_w:
+        rows.append(lin["A_w"] @ Ew + lin["B_w"][:, :2] @ uf + lin["B_w"][:, 2:] @ y)
+    rows.append(C @ Ex)
+    Acl = np.vstack(rows)
+    if n_w and not np.any(lin["FW"]):  # filters the law does not read: left out
+        keep = [i for i in range(Acl.shape[0]) if not nx <= i < nx + n_w]
+        Acl = Acl[np.ix_(keep, keep)]
+    return np.linalg.eigvals(Acl)
+
+
+def integral_action(loops=tuple(INTEGRAL_LOOPS), theta2s=(0.0, math.pi / 6),
+                    K_I=(1.0, 3.0, 10.0, 30.0, 60.0, 100.0, 200.0, 370.0, 600.0, 1000.0),
+                    w_slow: float = 200.0) -> dict:
+    """Why the NN's learning destabilises the loop: its output layer with a frozen σ̂ is an
+    integral on e_f of gain K_I = F(1 + Σσ_j²) (≈ 3.7 F with the tuned V̂(0); 370 at
+    F = 100). For each loop of :data:`INTEGRAL_LOOPS` (the slow part's feedback S at rest
+    plus that integral) and posture: the largest Re λ [1/s] of the poles below ``w_slow``
+    [rad/s] and its |λ|, per K_I [N m/(rad s)... per unit e_f]."""
+    out = dict(K_I=list(K_I), theta2_rad=list(theta2s), w_slow_rad_s=w_slow, loops={})
+    for name in loops:
+        slow, gains, fast, hinf, lam = INTEGRAL_LOOPS[name]
+        stack = make_stack(Config(name, "", slow, fast, gains=gains, hinf=hinf))
+        rows = []
+        for t2 in theta2s:
+            lin = linearise_loop(stack, t2)
+            for ki in K_I:
+                p = _integral_poles(lin, ki, lam)
+                sl = p[np.abs(p) < w_slow]
+                k = int(np.argmax(sl.real))
+                rows.append(dict(theta2_rad=float(t2), K_I=float(ki),
+                                 slow_max_re_per_s=float(sl[k].real),
+                                 slow_at_rad_s=float(abs(sl[k]))))
+        out["loops"][name] = dict(Lambda=lam, rows=rows)
     return out

@@ -74,15 +74,20 @@ def _mc_section(res, P) -> dict:
             q = (np.percentile(arr, [0, 25, 50, 75, 100]).tolist() if arr.size
                  else [math.nan] * 5)
             out["metrics"][name][key] = dict(values=v, quartiles=q)
-    if "tuned" in vals and "sclc" in vals:
+    out["paired_by"] = {}
+    for name in vals:
+        if name == "sclc" or "sclc" not in vals:
+            continue
+        paired = out["paired_by"].setdefault(name, {})
         for key in MC_METRICS:
-            a, b = vals["tuned"][key], vals["sclc"][key]
+            a, b = vals[name][key], vals["sclc"][key]
             pairs = [(a[k], b[k]) for k in a if a[k] is not None and b.get(k) is not None]
             if pairs:
                 ratio = np.array([x / y for x, y in pairs if y > 0])
-                out["paired"][key] = dict(
+                paired[key] = dict(
                     n=len(pairs), snhc_better_fraction=float(np.mean([x < y for x, y in pairs])),
                     median_ratio=float(np.median(ratio)) if ratio.size else math.nan)
+    out["paired"] = out["paired_by"].get("tuned", {})
     return out
 
 

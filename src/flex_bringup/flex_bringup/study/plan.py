@@ -10,22 +10,35 @@ import math
 from flex_plant_sim.params import ArmParams
 
 from ..metrics import T_D
-from .configs import CONFIGS, DT, _by_name
+from .configs import CONFIGS, DT, MECHANISM, SETS, _by_name
 from .montecarlo import SCENARIOS, mc_draw
 from .runs import _analysis_job, _job
+from .sets import SET_DELAYS
 
 
 def _sizes(quick: bool) -> dict:
     """Run lengths [s], seeds, grids and which configurations each part uses."""
+    sets = dict(sets=tuple(SETS), set_s=6.0, set_delays=SET_DELAYS,
+                mc_configs=("tuned", "sclc", *SETS.values()))
     if quick:
-        return dict(claims_s=12.0, seeds=1, claims=("paper", "tuned", "ct_hinf_paper"),
+        return dict(sets, set_seeds=(0,), set_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
+                    mech_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
+                    mech_configs=("mech_base", "mech_G0", "mech_lqr"),
+                    mech_theta2=(0.0,),
+                    claims_s=12.0, seeds=1, claims=("paper", "tuned", "ct_hinf_paper",
+                                                    *SETS.values()),
                     lr_rates=(1.0, 300.0), lr_seeds=(0,), lr_s=4.0,
                     trials=dict(repeat=2, t_move=3.0, t_hold=0.5), trial_configs=("tuned",),
                     tradeoff_s=4.0, omega_n=(2.0, 4.0, 8.0), K_D=(1.0, 3.5), K_D_rotor=(),
                     mc_draws=2, mc_s=5.0, scen_s=2.0, paper_rotor_s=0.1, n_grid=3,
                     div_s=0.1, sensor_fast=("paper",), pole_scan=(0.0, math.pi / 6,
                                                                    math.pi / 2))
-    return dict(claims_s=12.0, seeds=5, claims=tuple(c.name for c in CONFIGS),
+    return dict(sets, set_seeds=(0, 1, 2, 3, 4),
+                set_trials=dict(repeat=20, t_move=T_D, t_hold=1.0),
+                mech_trials=dict(repeat=4, t_move=T_D, t_hold=1.0),
+                mech_configs=tuple(c.name for c in MECHANISM),
+                mech_theta2=(0.0, math.pi / 6),
+                claims_s=12.0, seeds=5, claims=tuple(c.name for c in CONFIGS),
                 lr_rates=(0.3, 1.0, 3.0, 10.0, 20.0, 30.0, 50.0, 100.0, 300.0, 600.0,
                           1000.0),
                 lr_seeds=(0, 1, 2, 3, 4),
@@ -33,7 +46,7 @@ def _sizes(quick: bool) -> dict:
                 trial_configs=("sclc", "tuned_v0_zero", "tuned", "tuned_f100"),
                 tradeoff_s=8.0, omega_n=(1.5, 2.0, 3.0, 4.0, 6.0, 8.0),
                 K_D=(0.5, 1.0, 1.5, 2.5, 3.0, 3.5), K_D_rotor=(0.5, 1.0, 2.5, 5.0, 10.0, 20.0),
-                mc_draws=50, mc_s=6.0, scen_s=8.0, paper_rotor_s=6.0, n_grid=13, div_s=0.3,
+                mc_draws=200, mc_s=6.0, scen_s=8.0, paper_rotor_s=6.0, n_grid=13, div_s=0.3,
                 sensor_fast=("paper", "tuned"),
                 pole_scan=tuple(k * math.pi / 6 for k in range(7)))
 
@@ -108,7 +121,7 @@ def _plan(P: dict, scenarios: dict | None = None) -> list[dict]:
     nominal = ArmParams()
     for k in range(P["mc_draws"]):
         plant = mc_draw(k)
-        for name in ("tuned", "sclc"):
+        for name in P.get("mc_configs", ("tuned", "sclc")):
             jobs.append(_job(cfg[name], P["mc_s"], seed=k, params=plant, design_params=nominal,
                              cost=P["mc_s"] / DT, section="mc", key=(name, k), tag=f"mc{k}"))
     # scenarios
@@ -119,11 +132,63 @@ def _plan(P: dict, scenarios: dict | None = None) -> list[dict]:
         plant = nominal
         if "torque_max" in spec:
             plant = dataclasses.replace(nominal, torque_max=spec.pop("torque_max"))
-        for name in ("tuned", "sclc"):
+        for name in ("tuned", "sclc", *P.get("sets", ())):
             jobs.append(_job(cfg[name], P["scen_s"], seed=0, params=plant,
                              design_params=nominal, cost=P["scen_s"] / DT, section="scenario",
                              key=(scen, name), tag=scen, **spec))
-    for name in ("tuned", "sclc"):
+    for name in ("tuned", "sclc", *P.get("sets", ())):
         jobs.append(_job(cfg[name], P["scen_s"], seed=0, cost=P["scen_s"] / DT,
                          section="scenario", key=("nominal", name), tag="nominal"))
+    jobs += _set_jobs(P, cfg) + _mechanism_jobs(P, cfg)
+    return jobs
+
+
+def _set_jobs(P: dict, cfg: dict) -> list[dict]:
+    """The jobs behind study.json ``sets.<name>`` (section 'sets', key (set, kind, detail)):
+    6 s runs (seeds), measurement and command delays, the 2 ms period, the repeated
+    trials with the network probed, and the linear margins; SCLC beside them."""
+    jobs: list[dict] = []
+    T = P["set_s"]
+    for name in (*P.get("sets", ()), "sclc"):
+        c = cfg[SETS.get(name, name)]
+        seeds = P["set_seeds"] if c.seeded else (None,)
+        for sd in seeds:
+            jobs.append(_job(c, T, seed=sd, cost=T / DT, section="sets",
+                             key=(name, "nominal", sd), tag=f"set_nominal{sd}"))
+        for d in P["set_delays"]:
+            for kind, opt in (("measurement", "delay_periods"), ("command", "command_delay")):
+                jobs.append(_job(c, T, seed=0, cost=T / DT, section="sets",
+                                 key=(name, kind, d), tag=f"set_{kind}{d}", **{opt: d}))
+        c2 = c.with_(name=f"{c.name}_2ms", dt=2e-3)
+        for kind, opt, ds in (("measurement", "delay_periods", (0, 1, 2)),
+                              ("command", "command_delay", (1, 2))):
+            for d in ds:
+                jobs.append(_job(c2, T, seed=0, cost=T / c2.dt, section="sets",
+                                 key=(name, "period_2ms", f"{kind}_{d}"),
+                                 tag=f"set_2ms_{kind}{d}", **{opt: d}))
+        if name == "sclc":
+            continue
+        tr = P["set_trials"]
+        dur = tr["repeat"] * 2 * (tr["t_move"] + tr["t_hold"])
+        jobs.append(_job(c, dur, seed=0, trajectory=tr, trials=True, probe=50,
+                         cost=1.2 * dur / DT, section="sets", key=(name, "trials", 0),
+                         tag="set_trials", series=["e", "w_norm", "v_norm"], every=20))
+        jobs.append(_analysis_job("set_margins", f"set_margins_{name}", config=c.name)
+                    | dict(cost=6000, section="sets", key=(name, "margins", 0)))
+    return jobs
+
+
+def _mechanism_jobs(P: dict, cfg: dict) -> list[dict]:
+    """Why learning fails across trials (section 'mechanism'): the ablations of
+    :data:`~flex_bringup.study.configs.MECHANISM` on repeated trials with the network
+    probed, and the integral-action analysis (section 'mechanism_linear')."""
+    tr = P["mech_trials"]
+    dur = tr["repeat"] * 2 * (tr["t_move"] + tr["t_hold"])
+    jobs = [_job(cfg[n], dur, seed=0, trajectory=tr, trials=True, probe=20,
+                 cost=1.2 * dur / DT, section="mechanism", key=n, tag="mechanism",
+                 series=["e", "w_norm", "v_norm"], every=10)
+            for n in P["mech_configs"]]
+    jobs.append(_analysis_job("integral_action", "integral_action",
+                              theta2s=tuple(P["mech_theta2"]))
+                | dict(cost=1500 * len(P["mech_theta2"]), section="mechanism_linear"))
     return jobs

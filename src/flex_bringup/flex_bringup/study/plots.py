@@ -32,7 +32,8 @@ def _figures(out_dir: Path, data: dict, claim_runs: dict, sec: dict) -> list[Pat
 
     made = []
     for fn in (_fig_design, _fig_sensor, _fig_learning, _fig_lr, _fig_trials, _fig_tradeoff,
-               _fig_mc, _fig_decay):
+               _fig_mc, _fig_decay, _fig_mechanism, _fig_mechanism_ablations,
+               _fig_set_trials):
         try:
             with matplotlib.rc_context(_RC):
                 path = fn(out_dir, data, claim_runs, sec)
@@ -250,6 +251,92 @@ def _fig_decay(out_dir, data, claim_runs, sec):
         ax[0, i].set_ylabel(f"$|e_{i + 1}|$ [mrad]")
     ax[0, 0].legend()
     path = out_dir / "fig_study_decay.png"
+    fig.savefig(path)
+    return path
+
+
+def _fig_mechanism(out_dir, data, claim_runs, sec):
+    """One column per trial of the tuned SNHC at F = G = 100: the tracking errors and the
+    output-layer norm over the trial (``mech_base``)."""
+    spec = (data.get("mechanism") or {}).get("spec")
+    runs = [r for job, r in sec.get("mechanism", []) if job["key"] == "mech_base"]
+    if not spec or not runs or runs[0].get("series") is None:
+        return None
+    s = runs[0]["series"]
+    t, e, w = (np.asarray(s[k], float) for k in ("t", "e", "w_norm"))
+    n, period = spec["repeat"], 2 * (spec["t_move"] + spec["t_hold"])
+    fig, ax = _fig(2, n, 4.2, "Tuned SNHC, F = G = 100: each trial (go, hold, return, hold)")
+    for k in range(n):
+        sel = (t >= k * period) & (t < (k + 1) * period)
+        tt = t[sel] - k * period
+        ax[0, k].plot(tt, 1e3 * e[sel, 0], label="e1", **_style(0))
+        ax[0, k].plot(tt, 1e3 * e[sel, 1], label="e2", **_style(1))
+        ax[1, k].plot(tt, w[sel], **_style(0))
+        ax[0, k].set_title(f"trial {k + 1}" + ("" if sel.any() and tt[-1] > period - 0.05
+                                               else " (stopped)"), fontsize=8)
+        ax[1, k].set_xlabel("t in trial [s]")
+    ax[0, 0].set_ylabel("e [mrad]")
+    ax[0, 0].legend()
+    ax[1, 0].set_ylabel(r"$\|\hat W\|_F$")
+    path = out_dir / "fig_study_mechanism.png"
+    fig.savefig(path)
+    return path
+
+
+def _fig_mechanism_ablations(out_dir, data, *_):
+    """RMS e1 and the end-of-trial ‖Ŵ‖ per trial of every ablation of the mechanism."""
+    cs = (data.get("mechanism") or {}).get("configs") or {}
+    if not cs:
+        return None
+    fig, ax = _fig(1, 2, 3.2, "Why learning fails: one piece changed at a time (F = G = 100)")
+    for k, (name, d) in enumerate(cs.items()):
+        tr = d["trials"]
+        if not tr:
+            continue
+        n = [t["trial"] for t in tr]
+        ax[0, 0].semilogy(n, [1e3 * t["e1_rms_rad"] for t in tr], marker="o", ms=3,
+                          label=name.removeprefix("mech_"), **_style(k))
+        ax[0, 1].semilogy(n, [max(t.get("w_norm_end", math.nan), 1e-6) for t in tr],
+                          marker="o", ms=3, **_style(k))
+    ax[0, 0].set_xlabel("trial")
+    ax[0, 0].set_ylabel("RMS e1 over the trial [mrad]")
+    ax[0, 0].legend(fontsize=6)
+    ax[0, 1].set_xlabel("trial")
+    ax[0, 1].set_ylabel(r"$\|\hat W\|_F$ at the trial's end")
+    path = out_dir / "fig_study_mechanism_ablations.png"
+    fig.savefig(path)
+    return path
+
+
+def _fig_set_trials(out_dir, data, *_):
+    """The named sets over their repeated trials: RMS e per trial, the weight norms at each
+    trial's end and their proven bounds."""
+    sets = {n: s["trials"] for n, s in (data.get("sets") or {}).items()
+            if (s.get("trials") or {}).get("trials")}
+    if not sets:
+        return None
+    fig, ax = _fig(1, 2, 3.2, "Named sets over repeated trials (weights carried over)")
+    for k, (name, tr) in enumerate(sets.items()):
+        rows = tr["trials"]
+        n = [t["trial"] for t in rows]
+        ax[0, 0].plot(n, [1e3 * t["e1_rms_rad"] for t in rows], marker="o", ms=3,
+                      label=f"{name} e1", **_style(2 * k))
+        ax[0, 0].plot(n, [1e3 * t["e2_rms_rad"] for t in rows], marker="s", ms=3,
+                      label=f"{name} e2", **_style(2 * k + 1))
+        ax[0, 1].semilogy(n, [t.get("w_norm_end", math.nan) for t in rows], marker="o", ms=3,
+                          label=r"$\|\hat W\|_F$", **_style(0))
+        ax[0, 1].semilogy(n, [max(t.get("v_change_end", math.nan), 1e-9) for t in rows],
+                          marker="s", ms=3, label=r"$\|\hat V - \hat V(0)\|_F$",
+                          **_style(1))
+        ax[0, 1].axhline(tr.get("w_bound", math.nan), color="0.3", lw=0.8, ls="--")
+        ax[0, 1].axhline(tr.get("v_bound", math.nan), color="0.5", lw=0.8, ls=":")
+    ax[0, 0].set_xlabel("trial")
+    ax[0, 0].set_ylabel("RMS e over the trial [mrad]")
+    ax[0, 0].legend(fontsize=7)
+    ax[0, 1].set_xlabel("trial")
+    ax[0, 1].set_ylabel("norm at the trial's end (bounds dashed)")
+    ax[0, 1].legend(fontsize=7)
+    path = out_dir / "fig_study_set_trials.png"
     fig.savefig(path)
     return path
 

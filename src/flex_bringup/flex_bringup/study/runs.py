@@ -16,8 +16,16 @@ from flex_plant_sim.params import ArmParams
 from ..metrics import T_D, _decay_rate, _rms, envelope_decay, metrics
 from ..report import Progress, to_jsonable
 from .configs import Config, make_stack
-from .linear import _config_poles, _design_summary, mapping_check, sensor_curves, sensor_margins
-from .trajectories import RepeatedTrajectory
+from .linear import (
+    _config_poles,
+    _design_summary,
+    integral_action,
+    mapping_check,
+    sensor_curves,
+    sensor_margins,
+    set_margins,
+)
+from .trajectories import QuinticReference, RepeatedTrajectory
 
 __all__ = ["run_case"]
 
@@ -42,6 +50,64 @@ def _noise_measure(spec: dict, modes: int):
     return measure
 
 
+class _Delayed:
+    """A reference ``tau`` [s] late: with ``delay_periods`` = tau/dt the controllers answer
+    state k from state k − d and the reference of stamp k − d, as a stack whose commands
+    arrive d periods late (the reference answers each state at its own stamp)."""
+
+    def __init__(self, trajectory, tau: float):
+        self.trajectory, self.tau = trajectory, float(tau)
+
+    def sample(self, t):
+        r = self.trajectory.sample(max(float(t) - self.tau, 0.0))
+        r.t = float(t)
+        return r
+
+
+class _Probe:
+    """The slow controller with a probe: every ``every`` steps the network's ‖Ŵ‖_F,
+    ‖V̂ − V̂(0)‖_F, the spread max − min of its hidden units at the input it saw, and the
+    velocity gain it adds to the loop, max |∂f̂_i/∂ė_j| [N m s/rad] (0 for the residual set,
+    whose input holds no error). Everything else is the wrapped controller's."""
+
+    def __init__(self, slow, every: int):
+        self._slow, self.every = slow, max(1, int(every))
+        self.k, self.rows = 0, []
+
+    def __getattr__(self, name):
+        return getattr(self._slow, name)
+
+    def reset(self):
+        self._slow.reset()
+        self.k, self.rows = 0, []
+
+    def step(self, state, reference, dt):
+        u = self._slow.step(state, reference, dt)
+        if self.k % self.every == 0:
+            self.rows.append((self.k * dt, *self._measure(state, reference)))
+        self.k += 1
+        return u
+
+    def _measure(self, state, ref):
+        from flex_slow_nn.core import NNController, nn_input
+        from flex_slow_nn.residual import ResidualNNController, residual_input
+
+        c = self._slow
+        if isinstance(c, ResidualNNController):
+            x = residual_input(ref.vel, ref.acc)
+            return c.w_norm, c.v_change, c.hidden_spread(x), 0.0
+        if isinstance(c, NNController):
+            e, e_dot = ref.pos - state.theta, ref.vel - state.theta_dot
+            pos = ref.pos if c.gains.inputs == "paper" else 0.0 * ref.pos
+            x = nn_input(e, e_dot, pos, ref.vel, ref.acc)
+            W, V = c.W, c.V
+            s = 1.0 / (1.0 + np.exp(-(V.T @ x)))
+            jac = W[1:].T @ ((s * (1.0 - s))[:, None] * V.T)  # ∂f̂/∂x, (2, 11)
+            return (c.w_norm, float(np.linalg.norm(V - c._V0)), float(s.max() - s.min()),
+                    float(np.abs(jac[:, 3:5]).max()))
+        return math.nan, math.nan, math.nan, math.nan
+
+
 def _downsample(samples, every: int, fields):
     out = {"t": np.asarray(samples.t)[::every]}
     for f in fields:
@@ -58,9 +124,13 @@ def run_case(job: dict) -> dict:
     ``job`` keys: ``config`` (Config fields as a dict), ``seed``, ``duration`` [s],
     ``params``, ``design_params`` (ArmParams dicts or None), ``trajectory``
     (None or ``{"repeat": n, "t_move": s, "t_hold": s}``), ``noise`` (spec dict or None),
-    ``delay_periods``, ``stop_on_saturation``, ``slow_options``, ``series`` (list of
+    ``delay_periods``, ``command_delay`` (periods: the controllers answer state k from
+    state k − d AND the reference of stamp k − d, a late command; the metrics use the
+    reference of stamp k), ``stop_on_saturation``, ``slow_options``, ``series`` (list of
     Samples fields to return downsampled, plus 'e'), ``every`` (downsampling step),
-    ``trials`` (return per-trial metrics), ``segment`` (decay segment [s]).
+    ``trials`` (return per-trial metrics), ``probe`` (steps between the network probes of
+    :class:`_Probe`, returned as ``probe`` rows (t, ‖Ŵ‖, ‖V̂ − V̂(0)‖, spread, velocity
+    gain)), ``segment`` (decay segment [s]).
     """
     from ..closed_loop import run_offline
 
@@ -77,12 +147,25 @@ def run_case(job: dict) -> dict:
                                       traj_spec.get("t_hold", 1.0),
                                       thetaf=traj_spec.get("thetaf", (math.pi / 2,
                                                                       math.pi / 6)))
-        stack = make_stack(config, job.get("seed"), params, design, traj,
+        cmd = int(job.get("command_delay", 0))
+        if cmd and traj is not None:
+            raise ValueError("command_delay with a trajectory spec is not supported")
+        late = _Delayed(QuinticReference(), cmd * config.dt) if cmd else traj
+        stack = make_stack(config, job.get("seed"), params, design, late,
                            stop_on_saturation=job.get("stop_on_saturation", True),
                            slow_options=job.get("slow_options"))
+        if job.get("probe"):
+            stack.slow = _Probe(stack.slow, job["probe"])
         measure = (_noise_measure(job["noise"], params.modes) if job.get("noise") else None)
         samples = run_offline(stack, job["duration"], config.dt, measure=measure,
-                              delay_periods=int(job.get("delay_periods", 0)))
+                              delay_periods=cmd or int(job.get("delay_periods", 0)))
+        if cmd:  # the error of the arm against the reference of its own time
+            ref = QuinticReference()
+            rows = [ref.sample(t) for t in np.asarray(samples.t)]
+            samples = dataclasses.replace(samples, theta_d=np.array([r.pos for r in rows]),
+                                          theta_d_dot=np.array([r.vel for r in rows]))
+        if job.get("probe"):
+            res["probe"] = [list(r) for r in stack.slow.rows]
         t_d = traj.t_move if traj is not None else T_D
         res["metrics"] = metrics(samples, t_d, segment=job.get("segment", 2.0),
                                  params=design, limits=params)
@@ -174,7 +257,8 @@ def _job(config: Config, duration: float, **kw) -> dict:
 # ==========================================================================================
 _ANALYSES = {"sensor_margins": sensor_margins, "sensor_curves": sensor_curves,
              "mapping_check": mapping_check, "design": _design_summary,
-             "config_poles": _config_poles}
+             "config_poles": _config_poles, "set_margins": set_margins,
+             "integral_action": integral_action}
 
 
 def _analysis_job(name: str, tag: str, **kwargs) -> dict:

@@ -53,6 +53,7 @@ def _claims_table(runs: list[dict], base: dict, label: str) -> dict:
                                holds_in=f"{n_hold}/{len(app)}", numbers=c0["numbers"],
                                deciding=deciding))
     return dict(label=label, n_runs=len(runs), outcomes=outcomes, claims=claims,
+                per_seed_holds=[sum(c["holds"] for c in ps) for ps in per_seed],
                 n_holds=sum(c["holds"] for c in claims),
                 n_applicable=sum(c["applicable"] for c in claims))
 

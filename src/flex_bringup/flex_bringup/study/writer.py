@@ -16,9 +16,10 @@ from ..metrics import DECAY_MIN_SEGMENTS, T_D
 from ..report import _dump_json, to_jsonable
 from .configs import BASELINE, DT, _by_name
 from .findings import _f, _mrad, conclusions
-from .learning import _learning_section, _lr_section, _trials_section
+from .learning import _learning_section, _lr_section, _mechanism_section, _trials_section
 from .montecarlo import MC_METRICS, _mc_section, _scenario_section
 from .plots import _figures
+from .sets import _sets_section
 from .tables import _claims_table, _divergence_section, _main_metrics, _tradeoff_section
 
 __all__ = ["SCHEMA_VERSION", "rebuild_report"]
@@ -102,6 +103,11 @@ def _report(out_dir, quick, jobs, P, plan, results, t0, progress) -> dict:
     data["tradeoff"] = _tradeoff_section(sec.get("tradeoff", []))
     data["monte_carlo"] = _mc_section(sec.get("mc", []), P)
     data["scenarios"] = _scenario_section(sec.get("scenario", []))
+    data["mechanism"] = (_mechanism_section(sec.get("mechanism", []),
+                                            _value(sec, "mechanism_linear"), P)
+                         if "mech_trials" in P else {})
+    data["sets"] = (_sets_section(sec, data["claims"], data["monte_carlo"], P, _bounds)
+                    if P.get("sets") else {})
     data["conclusions"] = conclusions(data)
     figs = _figures(out_dir, data, claim_runs, sec)
     data["figures"] = [str(Path(f).name) for f in figs]
@@ -111,6 +117,18 @@ def _report(out_dir, quick, jobs, P, plan, results, t0, progress) -> dict:
     (out_dir / "study.md").write_text(_markdown(data))
     _log(f"study: wrote {out_dir} in {data['meta']['wall_s']:.0f} s", progress)
     return data
+
+
+def _bounds(name):
+    """(W̄, V̄) of the weight bound of set ``name`` (its configuration's gains)."""
+    from flex_slow_nn.factory import nn_gains
+    from flex_slow_nn.residual import ResidualGains, weight_bounds
+
+    from .configs import SETS
+
+    c = _by_name()[SETS.get(name, name)]
+    g = dataclasses.replace(nn_gains(c.gains), **dict(c.slow_options))
+    return weight_bounds(g) if isinstance(g, ResidualGains) else (math.inf, math.inf)
 
 
 def _value(sec, name):
@@ -188,6 +206,8 @@ def _markdown(data: dict) -> str:
                             f"[{_f(v['config']['min'])}-{_f(v['config']['max'])}] vs "
                             f"{_f(v['baseline'])}" for k, v in x["deciding"].items())
             L.append(f"| {_esc(x['claim'])} | {verdict} | {x['holds_in']} | {_esc(dec)} |")
+    L += _sets_markdown(data)
+    L += _mechanism_markdown(data)
     # learning
     lr = data.get("lr_sweep") or {}
     if lr.get("rows"):
@@ -253,3 +273,119 @@ def _markdown(data: dict) -> str:
         L += ["", "## Figures", ""]
         L += [f"![{f}]({f})" for f in data["figures"]]
     return "\n".join(L) + "\n"
+
+
+def _yes(ok) -> str:
+    return "**met**" if ok else "missed"
+
+
+def _pair(a, b, scale=1e3):
+    return f"{_f(None if a is None else scale * a)} / {_f(None if b is None else scale * b)}"
+
+
+def _sets_markdown(data: dict) -> list[str]:
+    L = []
+    for name, s in (data.get("sets") or {}).items():
+        t, txt = s["targets"], s["target_text"]
+        L += ["", f"## The `{name}` set against the targets", "",
+              "| target | measured | |", "|---|---|---|"]
+        c = s["claims"]
+        L.append(f"| {txt['claims']} | {c.get('per_seed_holds')} of 6 per seed "
+                 f"(seeds {c.get('seeds')}); holds in: "
+                 + ", ".join(f"{k} {v}" for k, v in (c.get("holds_in") or {}).items())
+                 + f" | {_yes(t['claims'])} |")
+        r = s["rms_6s"]
+        b = r.get("sclc") or {}
+        L.append(f"| {txt['rms_6s']} | {_mrad(r['e1_rms_rad']['median'])} "
+                 f"[{_mrad(r['e1_rms_rad']['min'])}-{_mrad(r['e1_rms_rad']['max'])}] / "
+                 f"{_mrad(r['e2_rms_rad']['median'])} [{_mrad(r['e2_rms_rad']['min'])}-"
+                 f"{_mrad(r['e2_rms_rad']['max'])}] mrad over {r['n_finished']} seed(s) vs "
+                 f"SCLC {_pair(b.get('e1_rms_rad'), b.get('e2_rms_rad'))} | "
+                 f"{_yes(t['rms_6s'])} |")
+        tr = s["trials"]
+        if "e1_first_rad" in tr:
+            L.append(f"| {txt['trials']} ({tr['spec']['repeat']} trials) | RMS e1/e2 "
+                     f"{_pair(tr['e1_first_rad'], tr['e2_first_rad'])} → "
+                     f"{_pair(tr['e1_last_rad'], tr['e2_last_rad'])} mrad; max ‖Ŵ‖ "
+                     f"{_f(tr['w_norm_max'], '.3g')} ≤ W̄ = {_f(tr['w_bound'], '.3g')}, max "
+                     f"‖V̂ − V̂(0)‖ {_f(tr['v_change_max'], '.3g')} ≤ V̄ = "
+                     f"{_f(tr['v_bound'], '.3g')}; trend over the last {tr['n_trend']}: "
+                     f"‖Ŵ‖ {_f(100 * tr['w_trend_rel_per_trial'], '+.2g')} %/trial, ‖V̂ − "
+                     f"V̂(0)‖ {_f(100 * tr['v_trend_rel_per_trial'], '+.2g')} %/trial | "
+                     f"{_yes(t['trials'])} |")
+        else:
+            L.append(f"| {txt['trials']} | {tr.get('outcome', 'not run')} | missed |")
+        mc = s["monte_carlo"]
+        L.append(f"| {txt['monte_carlo']} | better in "
+                 f"{_f(100 * mc.get('better_fraction', math.nan), '.1f')} % of "
+                 f"{mc.get('n_draws')} (median ratio {_f(mc.get('median_ratio'), '.3f')}, "
+                 f"worst {_f(mc.get('worst_ratio'), '.3f')}); diverged {mc.get('diverged')} "
+                 f"(SCLC {mc.get('diverged_sclc')}) | {_yes(t['monte_carlo'])} |")
+        for kind, key in (("measurement", "delay"), ("command", "delay_command")):
+            d = s[f"delay_{kind}"]
+            cells = "; ".join(
+                f"{k}: {x['outcome'] if x['outcome'] != 'finished' else ''}"
+                f"{_pair(x['e1_rms_rad'], x['e2_rms_rad'])} mrad "
+                f"(×{_f(x.get('e1_ratio'), '.3g')} / ×{_f(x.get('e2_ratio'), '.3g')})"
+                for k, x in d["rows"].items())
+            sc = "; ".join(f"{k}: ×{_f(x.get('e1_ratio'), '.3g')} / "
+                           f"×{_f(x.get('e2_ratio'), '.3g')}" for k, x in d["sclc"].items())
+            L.append(f"| {txt[key]} ({kind} delay) | {cells}; SCLC: {sc} | {_yes(t[key])} |")
+        p2 = s["period_2ms"]
+        cells = "; ".join(f"{k}: {x['outcome'] if x['outcome'] != 'finished' else ''}"
+                          f"{_pair(x['e1_rms_rad'], x['e2_rms_rad'])} mrad "
+                          f"(×{_f(x.get('e1_ratio'), '.3g')} / ×{_f(x.get('e2_ratio'), '.3g')})"
+                          for k, x in p2["rows"].items())
+        L.append(f"| {txt['period_2ms']} | {cells} | {_yes(t['period_2ms'])} |")
+        mg = s.get("margins") or {}
+        if mg.get("rows"):
+            L += ["", f"Linear margins of `{name}` at rest (network at its initial weights, "
+                  "which for this set is the loop exactly):", "",
+                  "| θ2 [rad] | max Re λ [1/s] | radius 1 ms | radius 2 ms | radius 1 ms, "
+                  "1 period late | gain margin (cont. / 1 ms) | period limit [ms] |",
+                  "|---:|---:|---:|---:|---:|---|---:|"]
+            for r in mg["rows"]:
+                L.append(f"| {_f(r['theta2_rad'], '.3f')} | "
+                         f"{_f(r['continuous_max_re_per_s'], '.3g')} | "
+                         f"{_f(r.get('radius_1ms'), '.6f')} | {_f(r.get('radius_2ms'), '.6f')} "
+                         f"| {_f(r.get('radius_delay1_1ms'), '.6f')} | "
+                         f"{_f(r['gain_margin_continuous'], '.3g')} / "
+                         f"{_f(r['gain_margin_sampled'], '.3g')} | "
+                         f"{_f(1e3 * r['h_limit_s'], '.3g')} |")
+    return L
+
+
+def _mechanism_markdown(data: dict) -> list[str]:
+    mech = data.get("mechanism") or {}
+    if not mech.get("configs"):
+        return []
+    spec = mech["spec"]
+    L = ["", f"## Why learning fails across trials ({spec['repeat']} × (go {spec['t_move']:g} "
+         f"s, hold {spec['t_hold']:g} s, return, hold), weights carried over)", "",
+         "| configuration | outcome | growing oscillation [rad/s] | per trial: RMS e1/e2 "
+         "[mrad], ‖Ŵ‖ end, ‖V̂ − V̂(0)‖ end, f̂ share, spread, max ∂f̂/∂ė [N m s/rad] |",
+         "|---|---|---:|---|"]
+    for name, d in mech["configs"].items():
+        out = d["outcome"] if d["outcome"] == "finished" else (
+            f"{d['outcome']} at {_f(d.get('t_event_s'), '.1f')} s")
+        cells = "; ".join(
+            f"{t['trial']}: {_pair(t['e1_rms_rad'], t['e2_rms_rad'])}, "
+            f"{_f(t.get('w_norm_end'), '.2g')}, {_f(t.get('v_change_end'), '.2g')}, "
+            f"{_f(t.get('fhat_share'), '.2g')}, {_f(t.get('hidden_spread_mean'), '.2g')}, "
+            f"{_f(t.get('nn_velocity_gain_max'), '.2g')}" for t in d["trials"])
+        L.append(f"| {_esc(d['label'])} (`{name}`) | {_esc(out)} | "
+                 f"{_f(d.get('oscillation_rad_s'), '.3g')} | {cells} |")
+    ia = mech.get("integral_action") or {}
+    if ia.get("loops"):
+        th = ia["theta2_rad"][0]
+        L += ["", f"Integral action of the output layer (f̂ ≈ K_I ∫e_f, frozen σ̂), linearised "
+              f"at θ2 = {_f(th, '.3g')} rad: largest Re λ [1/s] of the poles below "
+              f"{_f(ia['w_slow_rad_s'], 'g')} rad/s (at |λ| [rad/s])", "",
+              "| loop | " + " | ".join(f"K_I = {_f(k, 'g')}" for k in ia["K_I"]) + " |",
+              "|---|" + "---:|" * len(ia["K_I"])]
+        for name, d in ia["loops"].items():
+            rows = [r for r in d["rows"] if r["theta2_rad"] == th]
+            L.append(f"| {name} | " + " | ".join(
+                f"{_f(r['slow_max_re_per_s'], '+.2g')} ({_f(r['slow_at_rad_s'], '.3g')})"
+                for r in rows) + " |")
+    return L
