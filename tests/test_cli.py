@@ -5,6 +5,7 @@ code 2, and no traceback (subprocesses, as a user runs them).
 """
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -237,3 +238,57 @@ def test_compare_offline_is_the_old_spelling(monkeypatch, capsys, tmp_path):
     assert "--offline is deprecated and ignored" in err
     assert cli.main(["compare", "--out", str(tmp_path / "d")]) == 0
     assert "deprecated" not in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("text, needle", [("k_s: -1\n", "k_s"), ("modes: 3\n", "modes = 3"),
+                                          (None, "no such file")])
+def test_bad_plant_params_are_one_line_and_start_nothing(tmp_path, text, needle):
+    f = tmp_path / "plant.yaml"
+    if text is not None:
+        f.write_text(text)
+    out = tmp_path / "out"
+    line = one_line_error(flexarm("run", "--plant-params", str(f), "--out", str(out),
+                                  "--duration", "0.1"), needle)
+    assert str(f) in line
+    assert not out.exists()  # refused before a run folder or a node
+
+
+def test_plant_params_reach_the_plant_only(tmp_path):
+    # the run script's parameter writer: the plant loads the perturbed arm, the controllers
+    # the design arm; a bad plant file is refused there too (exit 2, one line)
+    from flex_bringup.config import main, run_overrides
+
+    ov = run_overrides("snhc", "residual", params_file="design.yaml",
+                       plant_params_file="plant.yaml")
+    assert ov["plant"]["arm_params_file"] == "plant.yaml"
+    for node in ("slow_controller", "fast_controller"):
+        assert ov[node]["arm_params_file"] == "design.yaml"
+    assert run_overrides(params_file="d.yaml")["plant"]["arm_params_file"] == "d.yaml"
+    heavy = tmp_path / "heavy.yaml"
+    heavy.write_text("m_p: 0.2\nk_s: 90\n")
+    written = tmp_path / "params.yaml"
+    assert main(["--gains", "residual", "--plant-params", str(heavy), "--out",
+                 str(written)]) == 0
+    text = written.read_text()
+    assert text.count(str(heavy)) == 1 and "/**/plant:" in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("EI: stiff\n")
+    r = subprocess.run([sys.executable, "-m", "flex_bringup.config", "--plant-params",
+                        str(bad)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "EI" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_run_script_refuses_a_bad_plant_file_with_one_line(tmp_path):
+    script = REPO / "src" / "flex_bringup" / "scripts" / "run_stack.sh"
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("k_s: -1\n")
+    for args, needle in ((["--plant-params", str(tmp_path / "nope.yaml")], "no such file"),
+                         (["--plant-params", str(bad)], "k_s"),
+                         (["--gains", "robust"], "--gains")):
+        r = subprocess.run(["bash", str(script), *args, "--out", str(tmp_path / "o"),
+                            "--no-record"], capture_output=True, text=True, timeout=120,
+                           env={**os.environ, "ROS_DOMAIN_ID": "187"})
+        lines = [x for x in r.stderr.splitlines() if "error" in x]
+        assert r.returncode == 2, r.stderr
+        assert len(lines) == 1 and needle in lines[0], r.stderr
+        assert "Traceback" not in r.stderr

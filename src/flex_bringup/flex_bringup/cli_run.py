@@ -133,6 +133,22 @@ def format_summary(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _plant_params(path, design):
+    """The plant's arm of ``--plant-params`` (``design`` without it). A bad file is one
+    line (ParamError, exit 2); so is a mode count that differs from the controllers' arm,
+    whose state layout they read."""
+    from flex_plant_sim.params import load_params
+
+    if not path:
+        return design
+    plant = load_params(path)
+    if plant.modes != design.modes:
+        raise UserError(f"--plant-params {path}: modes = {plant.modes}, expected the "
+                        f"controllers' {design.modes} (the state layout they read; model "
+                        "error goes in payload, k_s, EI, friction)")
+    return plant
+
+
 def cmd_run(a) -> int:
     """Run the stack through the run script, then summarise and plot the recording."""
     from flex_plant_sim.params import load_params
@@ -141,21 +157,24 @@ def cmd_run(a) -> int:
     from .samples import bag_to_samples
 
     params = load_params(a.params)  # a bad file stops here with one line (exit 2)
+    plant = _plant_params(a.plant_params, params)
     run_dir = prepare_run_dir(a.out, a.run_dir, a.force)
     config = {"controller": a.controller, "gains": a.gains, "mode": a.mode,
               "deployment": a.deployment, "duration_s": a.duration,
-              "params_file": a.params or "", "executor": a.executor}
+              "params_file": a.params or "", "plant_params_file": a.plant_params or "",
+              "executor": a.executor}
     note(a, f"flexarm run: {run_dir}")
     t0 = time.monotonic()
     try:
         bag = runner.run_experiment(
             a.controller, a.gains, a.mode, a.duration, a.params, run_dir,
             deployment=a.deployment, timeout=a.timeout, executor=a.executor,
-            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet)
+            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet,
+            plant_params_file=a.plant_params)
     except runner.RunError as exc:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: stack done in {time.monotonic() - t0:.1f} s; summarising")
-    samples = bag_to_samples(bag, params)
+    samples = bag_to_samples(bag, plant)  # tips and energy of the arm that was simulated
     samples.to_npz(run_dir / "samples.npz")
     figures = report.plot_figures({a.controller.upper(): samples}, run_dir / "figures")
     env = run_dir / "env.sh"
@@ -180,14 +199,18 @@ def add_commands(sub) -> None:
     p.add_argument("--controller", choices=["snhc", "sclc"], default="snhc",
                    help="SNHC (NN + H∞) or SCLC (computed torque + LQR)")
     p.add_argument("--gains", choices=GAIN_SETS, default="tuned",
-                   help="controller parameter set (README: 'paper' and 'tuned')")
+                   help="controller parameter set (README: 'paper', 'tuned', 'residual')")
     p.add_argument("--mode", choices=MODES, default="lockstep", help="timing mode")
     p.add_argument("--deployment", choices=DEPLOYMENTS, default="separate",
                    help="process per node, all in one process, or one chained loop")
     p.add_argument("--duration", type=duration_arg, default=6.0, metavar="S",
                    help="sim time of the run [s]")
     p.add_argument("--params", metavar="FILE", default=None,
-                   help="arm parameter YAML (default: the paper's Table I)")
+                   help="arm parameter YAML of every node (default: the paper's Table I)")
+    p.add_argument("--plant-params", metavar="FILE", default=None,
+                   help="the arm the plant simulates, when it differs from the one the "
+                        "controllers are designed on (--params): payload, k_s, EI, friction "
+                        "(default: the same arm)")
     p.add_argument("--out", default="out", metavar="DIR",
                    help="parent folder: the run goes to DIR/<date-time>/, DIR/latest points "
                         "to it")

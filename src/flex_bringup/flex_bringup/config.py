@@ -17,7 +17,8 @@ import sys
 from flex_msgs_util.names import CONTROLLERS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
-__all__ = ["interfaces_md", "node_classes", "parameter_tables", "run_overrides",
+__all__ = ["check_arm_files", "interfaces_md", "node_classes", "parameter_tables",
+           "run_overrides",
            "stack_yaml", "topic_table", "write_params_file"]
 
 
@@ -41,18 +42,22 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
                   recorder: str = "", bag: str = "", slow: str = "", fast: str = "",
                   feedback: str = "link", deployment: str = "separate",
                   summary_file: str = "", rt_priority: int = 0, cpu: int = -1,
-                  extra: dict | None = None) -> dict:
+                  plant_params_file: str = "", extra: dict | None = None) -> dict:
     """The parameters of every node for one run: node name -> {parameter: value}.
 
     Parameters
     ----------
     controller : {'snhc', 'sclc'}
-    gains : {'paper', 'tuned'}
+    gains : {'paper', 'tuned', 'residual'}
     mode : {'lockstep', 'realtime'}
     duration : float
         Sim time [s].
     params_file : str
-        Arm parameter YAML ('' = Table I), given to every node that uses the model.
+        Arm parameter YAML ('' = Table I), given to every node that uses the model (the
+        arm the controllers are designed on).
+    plant_params_file : str
+        The arm the plant simulates, when it differs from the one the controllers believe
+        in ('' = ``params_file``): model error through the stack.
     control_period : float
         [s].
     executor : {'single', 'events'}
@@ -80,8 +85,9 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
     common = {"mode": mode, "control_period": float(control_period), "executor": executor,
               "use_sim_time": True}
     arm = {"arm_params_file": str(params_file or "")}
+    plant_arm = {"arm_params_file": str(plant_params_file or params_file or "")}
     out = {
-        "plant": {**common, **arm, "use_sim_time": False, "duration": float(duration),
+        "plant": {**common, **plant_arm, "use_sim_time": False, "duration": float(duration),
                   "recorder_node": recorder, "summary_file": str(summary_file),
                   # the plant sees its own matches; give the other side of each match (and
                   # the controllers' mutual ones) time to complete
@@ -107,6 +113,21 @@ def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "l
     for node, values in (extra or {}).items():
         out.setdefault(node, {}).update(values)
     return out
+
+
+def check_arm_files(params_file: str = "", plant_params_file: str = "") -> None:
+    """Load the controllers' arm file and the plant's (``--plant-params``); ParamError (a
+    ValueError) names the file and field, ValueError says when the plant's mode count
+    differs from the controllers' (they read the state in their own layout)."""
+    from flex_plant_sim.params import load_params
+
+    design = load_params(params_file or None)
+    if plant_params_file:
+        plant = load_params(plant_params_file)
+        if plant.modes != design.modes:
+            raise ValueError(f"--plant-params {plant_params_file}: modes = {plant.modes}, "
+                             f"expected the controllers' {design.modes} (the state layout "
+                             "they read; model error goes in payload, k_s, EI, friction)")
 
 
 def _yaml_scalar(value) -> str:
@@ -185,6 +206,7 @@ def main(argv=None) -> int:
     ap.add_argument("--mode", default="lockstep")
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--params", default="")
+    ap.add_argument("--plant-params", default="", help="the plant's own arm file")
     ap.add_argument("--control-period", type=float, default=0.001)
     ap.add_argument("--executor", default="events")
     ap.add_argument("--deployment", default="separate")
@@ -209,11 +231,12 @@ def main(argv=None) -> int:
             fh.write(interfaces_md())
         return 0
     try:
+        check_arm_files(a.params, a.plant_params)
         ov = run_overrides(a.controller, a.gains, a.mode, a.duration, a.params,
                            control_period=a.control_period, executor=a.executor,
                            recorder=a.recorder, bag=a.bag, deployment=a.deployment,
                            summary_file=a.summary_file, rt_priority=a.rt_priority,
-                           cpu=a.cpu)
+                           cpu=a.cpu, plant_params_file=a.plant_params)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

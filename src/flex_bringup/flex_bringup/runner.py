@@ -128,7 +128,8 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
                    deployment: str = "separate", control_period: float | None = None,
                    timeout: float | None = None, executor: str | None = None,
                    rt_priority: int = 0, cpu: int = -1, domain: int | None = None,
-                   progress: bool = True, record: bool = True, stop_event=None) -> Path:
+                   progress: bool = True, record: bool = True, stop_event=None,
+                   plant_params_file=None) -> Path:
     """Run one experiment through the run script; return the bag directory.
 
     Parameters
@@ -139,6 +140,9 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
         Sim time [s].
     params_file : path, optional
         Arm parameter YAML (default: ``ArmParams`` defaults).
+    plant_params_file : path, optional
+        The arm the plant simulates when it differs from ``params_file`` (the one the
+        controllers are designed on).
     out_dir : path
         Run folder (bag in ``out_dir/bag``, logs in ``out_dir/logs``, ``env.sh``,
         ``pids.txt``, ``params.yaml``).
@@ -177,6 +181,8 @@ def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "
            "--out", str(out_dir)]
     if params_file:
         cmd += ["--params", str(Path(params_file).resolve())]
+    if plant_params_file:
+        cmd += ["--plant-params", str(Path(plant_params_file).resolve())]
     if control_period is not None:
         cmd += ["--control-period", repr(float(control_period))]
     if timeout:

@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # Run the flexarm stack and record every topic.
 #
-#   run_stack.sh [--controller snhc|sclc] [--gains paper|tuned] [--mode lockstep|realtime]
+#   run_stack.sh [--controller snhc|sclc] [--gains paper|tuned|residual]
+#                [--mode lockstep|realtime]
 #                [--deployment separate|composed|chained] [--duration S] [--params FILE]
+#                [--plant-params FILE]
 #                [--out DIR] [--control-period S] [--timeout S] [--executor single|events]
 #                [--rt-priority N] [--cpu K] [--no-record]
 #
@@ -40,7 +42,7 @@ set -euo pipefail
 
 log() { printf 'run_stack: %s\n' "$*" >&2; }
 die() { log "error: $*"; exit 2; }
-usage() { sed -n '2,8p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; }
+usage() { sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; }
 
 find_root() {
     if [[ -n "${FLEXARM_ROOT:-}" ]]; then printf '%s' "$FLEXARM_ROOT"; return; fi
@@ -57,7 +59,7 @@ find_root() {
 ROOT="$(find_root)"
 
 controller=snhc; gains=tuned; mode=lockstep; deployment=separate; duration=6.0
-params=""; out=""; control_period=0.001; run_timeout=""; executor=events
+params=""; plant_params=""; out=""; control_period=0.001; run_timeout=""; executor=events
 rt_priority=0; cpu=-1; record=1
 while [[ $# -gt 0 ]]; do
     case "$1" in
@@ -67,6 +69,7 @@ while [[ $# -gt 0 ]]; do
         --deployment) deployment="${2:?--deployment needs a value}"; shift 2 ;;
         --duration) duration="${2:?--duration needs a value}"; shift 2 ;;
         --params) params="${2:?--params needs a value}"; shift 2 ;;
+        --plant-params) plant_params="${2:?--plant-params needs a value}"; shift 2 ;;
         --out) out="${2:?--out needs a value}"; shift 2 ;;
         --control-period) control_period="${2:?--control-period needs a value}"; shift 2 ;;
         --timeout) run_timeout="${2:?--timeout needs a value}"; shift 2 ;;
@@ -80,7 +83,8 @@ while [[ $# -gt 0 ]]; do
 done
 
 case "$controller" in snhc|sclc) ;; *) die "--controller: expected snhc or sclc, got '$controller'" ;; esac
-case "$gains" in paper|tuned) ;; *) die "--gains: expected paper or tuned, got '$gains'" ;; esac
+case "$gains" in paper|tuned|residual) ;;
+    *) die "--gains: expected paper, tuned or residual, got '$gains'" ;; esac
 case "$mode" in lockstep|realtime) ;; *) die "--mode: expected lockstep or realtime, got '$mode'" ;; esac
 case "$deployment" in separate|composed|chained) ;;
     *) die "--deployment: expected separate, composed or chained, got '$deployment'" ;; esac
@@ -100,6 +104,10 @@ is_number "$run_timeout" || die "--timeout: expected seconds, got '$run_timeout'
 if [[ -n "$params" ]]; then
     [[ -f "$params" ]] || die "--params: no such file '$params'"
     params="$(cd "$(dirname "$params")" && pwd)/$(basename "$params")"
+fi
+if [[ -n "$plant_params" ]]; then
+    [[ -f "$plant_params" ]] || die "--plant-params: no such file '$plant_params'"
+    plant_params="$(cd "$(dirname "$plant_params")" && pwd)/$(basename "$plant_params")"
 fi
 if [[ -z "$out" ]]; then out="$PWD/runs/$(date +%Y%m%d-%H%M%S)"; fi
 mkdir -p "$out"
@@ -139,10 +147,12 @@ stack_yaml="$ROOT/src/flex_bringup/config/stack.yaml"
 run_yaml="$out/params.yaml"
 recorder_name=""; (( record )) && recorder_name=recorder
 "$python" -m flex_bringup.config --controller "$controller" --gains "$gains" --mode "$mode" \
-    --duration "$duration" --params "$params" --control-period "$control_period" \
+    --duration "$duration" --params "$params" --plant-params "$plant_params" \
+    --control-period "$control_period" \
     --executor "$executor" --deployment "$deployment" --recorder "$recorder_name" \
     --bag "$bag" --summary-file "$out/plant_summary.json" --rt-priority "$rt_priority" \
-    --cpu "$cpu" --out "$run_yaml" || die "could not write $run_yaml"
+    --cpu "$cpu" --out "$run_yaml" 2>"$logs/config.err" \
+    || die "$(tail -n 1 "$logs/config.err" | sed 's/^error: //')"
 param_args=()
 [[ -f "$stack_yaml" ]] && param_args+=(--params-file "$stack_yaml")
 param_args+=(--params-file "$run_yaml")
