@@ -79,10 +79,9 @@ def _trials(r, spec, bounds) -> dict:
         out["met"] = False
         return out
     last = done[-10:]
-    w = [t["w_norm_end"] for t in last]
-    v = [t["v_change_end"] for t in last]
-    kw, kw_rel = _slope(w)
-    kv, kv_rel = _slope(v)
+    kw, kw_rel = _slope([t["w_norm_end"] for t in last])
+    kv, kv_rel = _slope([t["v_norm_end"] for t in last])
+    kd, _ = _slope([t["v_change_end"] for t in last])
     w_bar, v_bar = bounds
     w_max = max(t["w_norm_max"] for t in rows)
     v_max = max(t["v_change_max"] for t in rows)
@@ -92,9 +91,9 @@ def _trials(r, spec, bounds) -> dict:
         w_norm_max=w_max, v_change_max=v_max, w_bound=w_bar, v_bound=v_bar,
         within_bound=bool(w_max <= w_bar and v_max <= v_bar), n_trend=len(last),
         w_trend_per_trial=kw, w_trend_rel_per_trial=kw_rel, v_trend_per_trial=kv,
-        v_trend_rel_per_trial=kv_rel)
-    # "no trend": over the last 10 trials the norms move by less than 1 % of their size
-    # per trial (and so by less than 10 % over the ten)
+        v_trend_rel_per_trial=kv_rel, v_change_trend_per_trial=kd)
+    # "no trend": over the last 10 trials ‖Ŵ‖ and ‖V̂‖ move by less than 1 % of their size
+    # per trial (so by less than 10 % over the ten); ‖V̂ − V̂(0)‖ is reported beside
     no_trend = all(abs(x) < 0.01 for x in (kw_rel, kv_rel) if math.isfinite(x))
     out["no_trend"] = bool(no_trend)
     out["met"] = bool(out["outcome"] == "finished" and len(done) == spec["repeat"]

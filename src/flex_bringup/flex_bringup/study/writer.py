@@ -310,8 +310,9 @@ def _sets_markdown(data: dict) -> list[str]:
                      f"{_f(tr['w_norm_max'], '.3g')} ≤ W̄ = {_f(tr['w_bound'], '.3g')}, max "
                      f"‖V̂ − V̂(0)‖ {_f(tr['v_change_max'], '.3g')} ≤ V̄ = "
                      f"{_f(tr['v_bound'], '.3g')}; trend over the last {tr['n_trend']}: "
-                     f"‖Ŵ‖ {_f(100 * tr['w_trend_rel_per_trial'], '+.2g')} %/trial, ‖V̂ − "
-                     f"V̂(0)‖ {_f(100 * tr['v_trend_rel_per_trial'], '+.2g')} %/trial | "
+                     f"‖Ŵ‖ {_f(100 * tr['w_trend_rel_per_trial'], '+.2g')} %/trial, ‖V̂‖ "
+                     f"{_f(100 * tr['v_trend_rel_per_trial'], '+.2g')} %/trial (‖V̂ − V̂(0)‖ "
+                     f"{_f(tr['v_change_trend_per_trial'], '+.2g')} per trial) | "
                      f"{_yes(t['trials'])} |")
         else:
             L.append(f"| {txt['trials']} | {tr.get('outcome', 'not run')} | missed |")
