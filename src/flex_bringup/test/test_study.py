@@ -184,7 +184,10 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
         P.update(claims_s=0.2, claims=("paper", "tuned"), lr_rates=(1.0,), lr_s=0.1,
                  trials=dict(repeat=2, t_move=0.05, t_hold=0.02), trial_configs=("tuned",),
                  tradeoff_s=0.1, omega_n=(4.0,), K_D=(2.5,), mc_draws=1, mc_s=0.1,
-                 scen_s=0.1, paper_rotor_s=0.002, n_grid=2, div_s=0.01)
+                 scen_s=0.1, paper_rotor_s=0.002, n_grid=2, div_s=0.01, set_s=0.1,
+                 set_delays=(1,), set_trials=dict(repeat=2, t_move=0.05, t_hold=0.02),
+                 mech_trials=dict(repeat=2, t_move=0.05, t_hold=0.02),
+                 mech_configs=("mech_base",), mech_theta2=(0.0,), pole_scan=(0.0,))
         return P
 
     monkeypatch.setattr(S, "_sizes", tiny)
@@ -194,8 +197,17 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
     assert on_disk["schema_version"] == S.SCHEMA_VERSION
     for key in ("meta", "design", "mapping_check", "sensor", "slow_poles", "configs",
                 "claims", "config_metrics", "learning", "lr_sweep", "trials", "tradeoff",
-                "monte_carlo", "scenarios", "conclusions", "figures", "errors"):
+                "monte_carlo", "scenarios", "mechanism", "sets", "conclusions", "figures",
+                "errors"):
         assert key in on_disk, key
+    s = on_disk["sets"]["residual"]
+    for key in ("claims", "rms_6s", "trials", "monte_carlo", "delay_measurement",
+                "delay_command", "period_2ms", "margins"):
+        assert key in s and key in s["targets"] or key == "margins" or key.startswith(
+            "delay_"), key
+    assert set(s["targets"]) == {"claims", "rms_6s", "trials", "monte_carlo", "delay",
+                                 "delay_command", "period_2ms"}
+    assert s["margins"]["rows"] and "mech_base" in on_disk["mechanism"]["configs"]
     assert d["claims"]["paper"]["outcomes"][0]["outcome"] == "diverged"
     assert len(d["claims"]["paper"]["claims"]) == 6
     assert d["conclusions"] and (tmp_path / "study.md").read_text().startswith("# Study")

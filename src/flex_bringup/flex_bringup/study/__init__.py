@@ -30,7 +30,9 @@ loop, the sensor margins, the designs), :mod:`~flex_bringup.study.runs` (one run
 process pool), :mod:`~flex_bringup.study.plots` (the figures),
 :mod:`~flex_bringup.study.tables` (claims tables, trade-off),
 :mod:`~flex_bringup.study.learning` (learning section, learning-rate sweep, repeated
-trials), :mod:`~flex_bringup.study.montecarlo` (Monte Carlo, scenarios),
+trials, the mechanism of failing learning), :mod:`~flex_bringup.study.sets` (the named
+sets against the issue-15 targets), :mod:`~flex_bringup.study.montecarlo` (Monte Carlo,
+scenarios),
 :mod:`~flex_bringup.study.plan` (sizes and jobs), :mod:`~flex_bringup.study.findings` (the
 conclusions), :mod:`~flex_bringup.study.writer` (study.json, study.md,
 :func:`rebuild_report`); :func:`study` itself is here, and ``flex_bringup.study``
@@ -112,11 +114,35 @@ stands for NaN / not defined. Top-level keys:
 ``monte_carlo`` : object
     ``n_draws``, ``ranges``, ``draws`` (the plants), ``diverged`` ({controller: count}),
     ``metrics`` ({controller: {metric: {``values`` per draw, ``quartiles`` [min, q1,
-    median, q3, max]}}}), ``paired`` ({metric: ``n``, ``snhc_better_fraction``,
-    ``median_ratio``}).
+    median, q3, max]}}}), ``paired_by`` ({configuration: {metric: ...}} against SCLC),
+    ``paired`` (that of 'tuned': {metric: ``n``, ``snhc_better_fraction``,
+    ``median_ratio``})).
 ``scenarios`` : {scenario: {controller: row}}
     'nominal', 'torque_limit', 'sensor_noise', 'delay_1' (:data:`SCENARIOS`): ``outcome``,
     ``cause``, ``t_event_s`` and main metrics.
+``mechanism`` : object
+    Why learning fails across trials: ``spec`` (the trials), ``configs`` (per ablation of
+    :data:`MECHANISM`: ``label``, ``outcome``, ``cause``, ``t_event_s``,
+    ``oscillation_rad_s`` (the growing oscillation before the end) and ``trials``: per
+    trial the rows of ``trials`` plus the network probe ``w_norm_end``, ``w_norm_max``,
+    ``v_change_end`` (‖V̂ − V̂(0)‖), ``v_change_max``, ``hidden_spread_mean``,
+    ``nn_velocity_gain_max`` (max |∂f̂/∂ė| [N m s/rad])), and ``integral_action``
+    (:func:`~flex_bringup.study.linear.integral_action`: per loop and K_I the largest
+    Re λ of the slow poles).
+``sets`` : {set name: object}
+    The issue-15 targets of each named set (:data:`SETS`), each with ``met``:
+    ``claims`` (``per_seed_holds``, ``holds_in``, ``seeds``), ``rms_6s`` (spreads of
+    ``e{i}_rms_rad`` over the seeds, ``sclc``), ``trials`` (``spec``, per trial RMS e,
+    norms and probe, ``e{i}_first_rad``, ``e{i}_last_rad``, ``w_norm_max``,
+    ``v_change_max``, ``w_bound``, ``v_bound`` (the proven bounds), ``within_bound``,
+    ``w_trend_rel_per_trial``, ``v_trend_rel_per_trial`` over the last 10, ``no_trend``),
+    ``monte_carlo`` (``n_draws``, ``better_fraction``, ``diverged``, ``diverged_sclc``,
+    ``median_ratio``, ``worst_ratio``), ``delay_measurement`` and ``delay_command``
+    (``rows`` per delay in periods and ``sclc``: ``outcome``, ``e{i}_rms_rad``,
+    ``e{i}_ratio`` to no delay), ``period_2ms`` (``rows`` per 'measurement_d' /
+    'command_d': the same, the ratio to the 1 ms run), ``margins``
+    (:func:`~flex_bringup.study.linear.set_margins`), ``targets`` ({key: bool}) and
+    ``target_text``.
 ``conclusions`` : list of str
     Sentences generated from the numbers above (:func:`conclusions`).
 ``figures`` : list of str
@@ -130,7 +156,7 @@ import pickle
 import time
 from pathlib import Path
 
-from .configs import CONFIGS, Config, make_stack
+from .configs import CONFIGS, MECHANISM, SETS, Config, make_stack
 from .learning import lr_sweep, repeated_trials
 from .linear import continuous_poles, discrete_eigs, linearise_loop, sensor_margins, slowest_pole
 from .montecarlo import SCENARIOS, monte_carlo
@@ -161,6 +187,8 @@ from .trajectories import _Ref  # noqa: F401
 
 __all__ = [
     "CONFIGS",
+    "MECHANISM",
+    "SETS",
     "SCHEMA_VERSION",
     "Config",
     "QuinticReference",

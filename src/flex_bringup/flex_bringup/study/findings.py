@@ -18,6 +18,10 @@ def _mrad(x):
     return _f(None if x is None else 1e3 * x)
 
 
+def _mm(x):
+    return _f(None if x is None else 1e3 * x)
+
+
 def _row_at(rows, theta2):
     ok = [r for r in rows if "theta2_rad" in r]
     return min(ok, key=lambda r: abs(r["theta2_rad"] - theta2)) if ok else None
@@ -273,7 +277,7 @@ def _robust_text(data) -> list[str]:
     to = data.get("tradeoff") or {}
     if "baseline_u_rms_Nm" in to:
         parts = [f"{c}: e RMS {_mrad(to.get(f'{c}_e_rms_at_baseline_effort_rad'))} mrad, "
-                 f"residual vibration {_f(1e3 * to[f'{c}_residual_at_baseline_effort_m'])} mm"
+                 f"residual vibration {_mm(to[f'{c}_residual_at_baseline_effort_m'])} mm"
                  for c in ("sclc", "tuned", "rotor")
                  if f"{c}_e_rms_at_baseline_effort_rad" in to]
         for c, rows in (to.get("curves") or {}).items():
@@ -318,11 +322,72 @@ def _robust_text(data) -> list[str]:
     return out
 
 
+def _mechanism_text(data) -> list[str]:
+    out = []
+    mech = data.get("mechanism") or {}
+    cs = mech.get("configs") or {}
+    if cs:
+        parts = []
+        for name, d in cs.items():
+            tr = d.get("trials") or []
+            if not tr:
+                continue
+            end = (f"{d['outcome']} at {_f(d.get('t_event_s'), '.1f')} s"
+                   if d["outcome"] != "finished" else "finished")
+            parts.append(f"{name.removeprefix('mech_')}: RMS e1 {_mrad(tr[0]['e1_rms_rad'])} → "
+                         f"{_mrad(tr[-1]['e1_rms_rad'])} mrad over {len(tr)} trial(s), ‖Ŵ‖ "
+                         f"{_f(tr[-1].get('w_norm_end'), '.2g')}, largest ∂f̂/∂ė "
+                         f"{_f(max(t.get('nn_velocity_gain_max') or 0 for t in tr), '.2g')} "
+                         f"N m s/rad, {end}"
+                         + (f", growing at {_f(d.get('oscillation_rad_s'), '.3g')} rad/s"
+                            if d["outcome"] != "finished" else ""))
+        out.append("Why learning fails across trials (tuned SNHC, F = G = 100, one piece "
+                   "changed at a time): " + "; ".join(parts) + ".")
+    ia = (mech.get("integral_action") or {}).get("loops") or {}
+    if ia:
+        parts = []
+        for name, d in ia.items():
+            bad = [r for r in d["rows"] if r["slow_max_re_per_s"] > 0]
+            if bad:
+                k = [r["K_I"] for r in bad]
+                w = max(bad, key=lambda r: r["slow_max_re_per_s"])
+                parts.append(f"{name}: unstable for K_I = {_f(min(k), 'g')}-{_f(max(k), 'g')} "
+                             f"(at most +{_f(w['slow_max_re_per_s'], '.2g')} /s at "
+                             f"{_f(w['slow_at_rad_s'], '.3g')} rad/s)")
+            else:
+                parts.append(f"{name}: stable for every K_I")
+        out.append("The output layer with a frozen σ̂ integrates e_f (f̂ ≈ K_I ∫e_f, K_I = "
+                   "F(1 + Σσ_j²)); the linearised loop with that integral: " + "; ".join(parts)
+                   + ".")
+    return out
+
+
+def _sets_text(data) -> list[str]:
+    out = []
+    for name, s in (data.get("sets") or {}).items():
+        t = s["targets"]
+        met = [k for k, v in t.items() if v]
+        missed = [k for k, v in t.items() if not v]
+        out.append(f"Set '{name}' against the issue-15 targets: met {', '.join(met) or 'none'}; "
+                   f"missed {', '.join(missed) or 'none'} (study.json sets.{name}).")
+        d = s.get("delay_measurement", {}).get("rows", {})
+        worst = max(d.items(), key=lambda kv: kv[1].get("e1_ratio") or 0, default=None)
+        if worst:
+            k, x = worst
+            sc = s["delay_measurement"]["sclc"].get(k, {})
+            out.append(f"'{name}' with {k} periods of measurement delay: RMS e1 ×"
+                       f"{_f(x.get('e1_ratio'), '.3g')} of no delay (SCLC ×"
+                       f"{_f(sc.get('e1_ratio'), '.3g')}); with the command delay of the ROS "
+                       f"stack (the reference of the delayed state's stamp) ×"
+                       f"{_f(s['delay_command']['rows'].get(k, {}).get('e1_ratio'), '.3g')}.")
+    return out
+
+
 def conclusions(data: dict) -> list[str]:
     """Sentences written from the numbers of a study (no hand-written verdicts)."""
     out = []
-    for fn in (_design_text, _sensor_text, _claims_text, _learning_text, _metrics_text,
-               _robust_text):
+    for fn in (_design_text, _sensor_text, _claims_text, _learning_text, _mechanism_text,
+               _metrics_text, _robust_text, _sets_text):
         try:
             out += fn(data)
         except Exception as exc:  # noqa: BLE001 - a missing piece must not lose the rest
