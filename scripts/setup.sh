@@ -87,7 +87,8 @@ for f in "$VENV/bin/flexarm" "install/flex_plant_sim/lib/flex_plant_sim/plant" \
     fi
 done
 
-# The numba kernels (plant: flex_plant_sim/compiled.py, NN step: flex_slow_nn/kernels.py,
+# The numba kernels (plant: flex_plant_sim/compiled.py, NN and residual-NN steps:
+# flex_slow_nn/kernels.py,
 # fast step: flex_fast_hinf/kernels.py) compile in 10-25 s on first use; cache=True keeps the machine code in __pycache__ beside
 # them. Warm them for the editable source tree (.venv/bin/plant, tests) and for colcon's
 # installed copy (`ros2 run`), so no node pays the compile at start-up. backend="numba" and
@@ -112,6 +113,11 @@ nn = NNController(seed=0, compiled=True)
 z = np.zeros(2)
 for _ in range(2):
     nn.step(S(theta=z, theta_dot=z), S(pos=z + 0.1, vel=z, acc=z), 1e-3)
+from flex_plant_sim.params import ArmParams
+from flex_slow_nn.residual import ResidualNNController
+rn = ResidualNNController(ArmParams(), seed=0, compiled=True)
+for _ in range(2):
+    rn.step(S(theta=z, theta_dot=z, alpha_dot=z), S(pos=z + 0.1, vel=z + 0.1, acc=z), 1e-3)
 FastLQRController(compiled=True).step(s.state, z + 0.1, 1e-3)
 print(f"{c.__file__}, {k.__file__}, {fk.__file__} (numba {c.numba_version()}, {time.perf_counter() - t0:.1f} s)")'
 installed=""
