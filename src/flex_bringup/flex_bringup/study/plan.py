@@ -19,7 +19,7 @@ from .sets import SET_DELAYS
 def _sizes(quick: bool) -> dict:
     """Run lengths [s], seeds, grids and which configurations each part uses."""
     sets = dict(sets=tuple(SETS), set_s=6.0, set_delays=SET_DELAYS,
-                mc_configs=("tuned", "sclc", *SETS.values()))
+                mc_configs=("tuned", "sclc", *SETS.values(), "residual_nn_off"))
     if quick:
         return dict(sets, set_seeds=(0,), set_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
                     mech_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),

@@ -269,10 +269,17 @@ def _fig_mechanism(out_dir, data, claim_runs, sec):
     for k in range(n):
         sel = (t >= k * period) & (t < (k + 1) * period)
         tt = t[sel] - k * period
+        if not sel.any():
+            for a in ax[:, k]:
+                a.text(0.5, 0.5, "not reached:\nthe run stopped", ha="center", va="center",
+                       transform=a.transAxes, fontsize=8)
+                a.set_axis_off()
+            ax[0, k].set_title(f"trial {k + 1}", fontsize=8)
+            continue
         ax[0, k].plot(tt, 1e3 * e[sel, 0], label="e1", **_style(0))
         ax[0, k].plot(tt, 1e3 * e[sel, 1], label="e2", **_style(1))
         ax[1, k].plot(tt, w[sel], **_style(0))
-        ax[0, k].set_title(f"trial {k + 1}" + ("" if sel.any() and tt[-1] > period - 0.05
+        ax[0, k].set_title(f"trial {k + 1}" + ("" if tt[-1] > period - 0.05
                                                else " (stopped)"), fontsize=8)
         ax[1, k].set_xlabel("t in trial [s]")
     ax[0, 0].set_ylabel("e [mrad]")
