@@ -273,3 +273,106 @@ def test_a_new_process_loads_the_compiled_loop_from_the_cache():
     print(f"second process: {res['s']:.2f} s to the first compiled run")
     hits, misses = res["stats"]["offline_loop"]
     assert hits >= 1 and misses == 0
+
+
+# ---------------------------------------------------------------------------- the chained loop
+def _chained_kernel_args(stack, cap, realtime, n_steps, period_ns=1_000_000):
+    from flex_bringup import chain_kernels_layout as L
+
+    env = stack.envelope
+    env_arr = np.array([env.torque, env.theta, env.speed, env.deflection, env.tip_deflection,
+                        env.slew_limited_s, 0.0])
+    arrays = compiled_chain.chain_arrays(stack.trajectory.program(), stack.slow, stack.fast,
+                                         dt=1e-3, tracking_error=env.tracking_error)
+    ring = dict(SX=np.zeros((cap + 1, stack.sim.model.nx)), SUA=np.zeros((cap + 1, 2)),
+                SR=np.full((cap + 1, L.OUT_SIZE), np.nan),
+                ST=np.zeros((cap + 1, L.ST_SIZE), dtype=np.int64),
+                head=np.zeros(1, dtype=np.int64), tail=np.zeros(1, dtype=np.int64),
+                ctrl=np.zeros(1, dtype=np.int64), stats=np.zeros(L.S_SIZE))
+    p = stack.params
+    x = stack.sim.x.copy()
+    args = (realtime, n_steps, 0, x, 1e-3, 1e-3, period_ns, 150_000, stack.sim.arm.p, 4,
+            np.inf, p.torque_max, p.torque_rate_max * 1e-3, env_arr, *arrays.args(),
+            ring["SX"], ring["SUA"], ring["SR"], ring["ST"], ring["head"], ring["tail"],
+            ring["ctrl"], ring["stats"])
+    return args, ring, x
+
+
+def test_the_chained_loop_kernel_in_lockstep_is_the_offline_loop():
+    """The chained deployment's compiled loop through a ring of 8 records (the loop waits
+    for its consumer): every state and answer equals the compiled offline loop's."""
+    import threading
+
+    from flex_bringup import chain_kernels_layout as L
+
+    want = run_offline(build_stack("snhc", "tuned"), 0.5)
+    stack = build_stack("snhc", "tuned")
+    args, ring, x = _chained_kernel_args(stack, 8, False, 500)
+    rows = {}
+    done = threading.Event()
+
+    def consume():
+        taken = 0
+        while not done.is_set() or taken < ring["head"][0]:
+            head = int(ring["head"][0])
+            for j in range(taken, head):
+                r = j % 8
+                rows[int(ring["ST"][r, L.ST_K])] = (ring["SX"][r].copy(), ring["SR"][r].copy(),
+                                                    bool(ring["ST"][r, L.ST_HAS_STATE]))
+            taken = head
+            ring["tail"][0] = head
+
+    th = threading.Thread(target=consume)
+    th.start()
+    try:
+        end, code, k = compiled_chain.kernels().chained_loop(*args)
+    finally:
+        done.set()
+        th.join()
+    assert (end, code, k) == (L.END_FINISHED, 0, 500)
+    assert sorted(rows) == list(range(501)) and ring["head"][0] == 501
+    for kk, (sx, sr, has_state) in rows.items():
+        if has_state:
+            np.testing.assert_array_equal(sx, want.x[kk])
+        np.testing.assert_array_equal(sr[10:12], want.u[kk])
+        np.testing.assert_array_equal(sr[0:2], want.theta_d[kk])
+    np.testing.assert_array_equal(x, want.x[-1])
+    assert ring["stats"][L.S_STEPS] == 500 and ring["stats"][L.S_DROPPED] == 0
+
+
+def test_the_chained_loop_kernel_in_realtime_keeps_time_and_never_waits():
+    """Realtime: the kernel keeps a 1 kHz deadline schedule on the monotonic clock, and with
+    nobody consuming its ring of 4 it drops (and counts) what does not fit instead of
+    waiting; a stop request ends it."""
+    import threading
+    import time
+
+    from flex_bringup import chain_kernels_layout as L
+
+    stack = build_stack("sclc", "tuned")
+    args, ring, _ = _chained_kernel_args(stack, 4, True, 100)
+    t0 = time.monotonic()
+    end, code, k = compiled_chain.kernels().chained_loop(*args)
+    wall = time.monotonic() - t0
+    assert (end, code, k) == (L.END_FINISHED, 0, 100)
+    assert ring["head"][0] == 4  # the ring's 4 records: state 0's answer, states 1-3
+    assert ring["stats"][L.S_DROPPED] == 97  # states 4..100
+    assert wall > 0.095  # 100 periods of 1 ms (at least: it never runs ahead)
+    t_first, t_end = ring["stats"][L.S_T_FIRST], ring["stats"][L.S_T_END]
+    assert 0.099e9 <= t_end - t_first  # deadlines from the first answer on
+    stack2 = build_stack("sclc", "tuned")
+    args, ring, _ = _chained_kernel_args(stack2, 4096, True, 10**6)
+    threading.Timer(0.2, lambda: ring["ctrl"].__setitem__(0, 1)).start()
+    end, code, k = compiled_chain.kernels().chained_loop(*args)
+    assert end == L.END_STOPPED and 100 < k < 400
+
+
+def test_the_kernels_clock_is_time_monotonic_ns():
+    import time
+
+    k = compiled_chain.kernels()
+    ts = np.zeros(2, dtype=np.int64)
+    a = time.monotonic_ns()
+    b = k.monotonic_ns(ts)
+    c = time.monotonic_ns()
+    assert a <= b <= c
