@@ -61,6 +61,7 @@ from flex_bringup.chain_kernels_layout import (
     S_T_END,
     S_T_FIRST,
     SLOW_NN,
+    SLOW_RESIDUAL,
     ST_ANSWERED,
     ST_CHAIN,
     ST_HAS_STATE,
@@ -81,14 +82,19 @@ from flex_plant_sim.compiled import (
     zoh_rk4,
 )
 from flex_plant_sim.loop_kernels import limit_into, state_within, torque_within
-from flex_slow_nn.kernels import ct_torque_kernel, nn_step_kernel, sq_norms_kernel
+from flex_slow_nn.kernels import (
+    ct_torque_kernel,
+    nn_step_kernel,
+    residual_step_kernel,
+    sq_norms_kernel,
+)
 from flex_trajectory.kernels import sample_program
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
 @_jit
-def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i, p_fast,
-                 fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, out):
+def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
+                 p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, out):
     """Answer the (measured) plant state ``x`` of period ``k`` (time ``t`` [s]).
 
     Parameters
@@ -103,12 +109,15 @@ def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i, 
         Trajectory program (:mod:`flex_trajectory.kernels`).
     slow_i : ndarray int64 (2,)
         [slow kind, feedback (0: link θ, 1: rotor α)].
-    slow_f : ndarray (12,)
-        [K_D (2), K_z (2), Λ (2), Z_M, F, G, κ, K_p, K_v].
-    W, V : ndarray (L + 1, 2), (11, L)
-        NN weights (updated in place; unused by computed torque).
+    slow_f : ndarray (14,)
+        [K_D (2), K_z (2), Λ (2), Z_M, F, G, κ, K_p, K_v, ω_n, β] (the residual set: K_z
+        in slot 2, ω_n and the rotor-rate share β in 12-13).
+    W, V, V0 : ndarray
+        NN weights (updated in place; unused by computed torque) and the residual set's
+        V̂(0) (the centre of its leakage).
     prev : ndarray (14,)
-        [has a previous sample, its NN input (11), its e_f (2)] (updated in place).
+        [has a previous sample, its NN input (11; the residual set's 4 first), its e_f
+        (2)] (updated in place).
     p_slow : ndarray
         Packed plant model of the computed-torque slow model.
     fast_i : ndarray int64 (1,)
@@ -200,6 +209,57 @@ def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i, 
         out[14] = math.sqrt(w2 + v2)
         out[15] = math.sqrt(w2)
         out[16] = math.sqrt(v2)
+    elif slow_i[0] == SLOW_RESIDUAL:
+        omega_n = slow_f[12]
+        beta = slow_f[13]
+        if beta != 0.0:  # the rate error takes β of the rotor rate (an inner loop)
+            for i in range(2):
+                ad = x[o_alpha_dot + i]
+                if not math.isfinite(ad):
+                    return F_SLOW_INPUT
+                e_dot[i] = ref[1, i] - ((1.0 - beta) * theta_dot[i] + beta * ad)
+        e_f = np.empty(2)
+        for i in range(2):
+            e_f[i] = e_dot[i] + omega_n * e[i]
+        xin = np.empty(4)
+        for i in range(2):
+            xin[i] = ref[1, i]
+            xin[2 + i] = ref[2, i]
+        Ms, f1 = slow_terms(p_slow, theta, theta_dot)
+        if not (all_finite(Ms.ravel()) and all_finite(f1)):
+            return F_SLOW_TORQUE
+        has_prev = prev[0] != 0.0
+        if has_prev:
+            x_prev = prev[1:5].copy()
+            ef_prev = prev[12:14].copy()
+        else:
+            x_prev = xin
+            ef_prev = e_f
+        Wn, Vn, ub, f_hat, z = residual_step_kernel(W, V, V0, x_prev, ef_prev, has_prev, xin,
+                                                    e_f, dt, slow_f[7], slow_f[8], slow_f[9],
+                                                    Ms, f1, e, e_dot, ref[2], omega_n,
+                                                    slow_f[2], slow_f[6])
+        if not (all_finite(Wn.ravel()) and all_finite(Vn.ravel()) and all_finite(ub)):
+            return F_SLOW_WEIGHTS
+        for i in range(W.shape[0]):
+            for j in range(W.shape[1]):
+                W[i, j] = Wn[i, j]
+        for i in range(V.shape[0]):
+            for j in range(V.shape[1]):
+                V[i, j] = Vn[i, j]
+        w2, v2 = sq_norms_kernel(W, V)
+        prev[0] = 1.0
+        for i in range(4):
+            prev[1 + i] = xin[i]
+        prev[12] = e_f[0]
+        prev[13] = e_f[1]
+        for i in range(2):
+            u_bar[i] = ub[i]
+            out[12 + i] = e_f[i]
+            out[17 + i] = f_hat[i]
+        out[14] = z
+        out[15] = math.sqrt(w2)
+        out[16] = math.sqrt(v2)
     else:
         Ms, f1 = slow_terms(p_slow, theta, theta_dot)
         ub = ct_torque_kernel(Ms, f1, ref[2], e, e_dot, slow_f[10], slow_f[11])
@@ -278,9 +338,9 @@ def _outputs(p, x, k, EN, TIPS):
 
 @_jit
 def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_max, du,
-                 env, delay, noise, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i, p_fast,
-                 fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, X, UA, R, EN,
-                 TIPS):
+                 env, delay, noise, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
+                 p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, X, UA, R,
+                 EN, TIPS):
     """A whole lockstep run (the rules of ``PlantLoop`` in lockstep, ``run_offline``'s order).
 
     Parameters
@@ -343,7 +403,7 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
         j = k - delay if k > delay else 0
         for i in range(nx):
             meas[i] = X[j, i] + noise[j, i] if with_noise else X[j, i]
-        code = chain_period(k, k * dt, dt, meas, traj, slow_i, slow_f, W, V, prev, p_slow,
+        code = chain_period(k, k * dt, dt, meas, traj, slow_i, slow_f, W, V, V0, prev, p_slow,
                             fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
                             Gam, limits, R[k])
         if code != OK:
@@ -498,7 +558,7 @@ def _commit(head, row, cap):
 
 @_jit
 def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_plant,
-                 substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f, W, V,
+                 substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f, W, V, V0,
                  prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w,
                  Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats):
     """The chained deployment's loop from state ``k`` (already published) to the end of the
@@ -558,7 +618,7 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_pla
     if row < 0:
         return END_STOPPED, 0, k
     t0 = monotonic_ns(ts)
-    code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow, fast_i,
+    code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
                         p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits,
                         SR[row])
     t1 = monotonic_ns(ts)
@@ -659,7 +719,7 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_pla
             return ended, 0, k
         # ---- the chain answers the new state
         t1 = monotonic_ns(ts)
-        code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, prev, p_slow,
+        code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow,
                             fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
                             Gam, limits, SR[row])
         t2 = monotonic_ns(ts)

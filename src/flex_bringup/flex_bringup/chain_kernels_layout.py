@@ -7,18 +7,19 @@ from __future__ import annotations
 __all__ = ["END_CHAIN", "END_FINISHED", "END_SIMULATION", "END_SLEW", "END_STATE", "END_STOPPED",
            "END_TORQUE", "FAST_HINF", "FAST_LQR", "FAST_NONE", "F_FAST", "F_SLOW_INPUT",
            "F_SLOW_TORQUE", "F_SLOW_WEIGHTS", "F_SUM", "F_TRACKING", "F_TRAJECTORY", "OK", "OUT",
-           "OUT_SIZE", "SLOW_CT", "SLOW_NN", "ST_ANSWERED", "ST_CHAIN", "ST_HAS_STATE",
-           "ST_INTERVAL", "ST_K", "ST_LATENCY", "ST_SIZE", "ST_T0", "ST_WORK", "S_DROPPED",
-           "S_LIMITED", "S_MISSED", "S_OVERRUNS", "S_SIZE", "S_SLEWED", "S_SLEW_RUN", "S_STEPS",
-           "S_T_END", "S_T_FIRST"]
+           "OUT_SIZE", "SLOW_CT", "SLOW_NN", "SLOW_RESIDUAL", "ST_ANSWERED", "ST_CHAIN",
+           "ST_HAS_STATE", "ST_INTERVAL", "ST_K", "ST_LATENCY", "ST_SIZE", "ST_T0", "ST_WORK",
+           "S_DROPPED", "S_LIMITED", "S_MISSED", "S_OVERRUNS", "S_SIZE", "S_SLEWED",
+           "S_SLEW_RUN", "S_STEPS", "S_T_END", "S_T_FIRST"]
 
 #: Fault codes of :func:`chain_period` (0: answered) and the part that failed.
 OK, F_TRAJECTORY, F_SLOW_INPUT, F_SLOW_WEIGHTS, F_SLOW_TORQUE, F_TRACKING, F_FAST, F_SUM = (
     0, 1, 2, 3, 4, 5, 6, 7)
 
-#: Slow kinds (``slow_i[0]``): the NN (also its PD + robust ablation, F = G = 0) and
-#: computed torque; fast kinds (``fast_i[0]``): H∞, LQR (no filter states), none.
-SLOW_NN, SLOW_CT = 0, 1
+#: Slow kinds (``slow_i[0]``): the NN (also its PD + robust ablation, F = G = 0),
+#: computed torque and the residual NN on the nominal inverse dynamics; fast kinds
+#: (``fast_i[0]``): H∞, LQR (no filter states), none.
+SLOW_NN, SLOW_CT, SLOW_RESIDUAL = 0, 1, 2
 FAST_HINF, FAST_LQR, FAST_NONE = 0, 1, 2
 
 #: Layout of ``out``: θd (2), θ̇d (2), θ̈d (2), ū (2), u_f (2), u (2), e_f (2), ‖Ẑ‖, ‖Ŵ‖,

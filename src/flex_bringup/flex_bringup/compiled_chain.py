@@ -137,6 +137,7 @@ class ChainArrays:
     slow_f: np.ndarray
     W: np.ndarray
     V: np.ndarray
+    V0: np.ndarray
     prev: np.ndarray
     p_slow: np.ndarray
     fast_i: np.ndarray
@@ -156,22 +157,25 @@ class ChainArrays:
 
     def args(self) -> tuple:
         """The kernel arguments from ``traj`` to ``limits``, in order."""
-        return (self.traj, self.slow_i, self.slow_f, self.W, self.V, self.prev, self.p_slow,
+        return (self.traj, self.slow_i, self.slow_f, self.W, self.V, self.V0, self.prev,
+                self.p_slow,
                 self.fast_i, self.p_fast, self.fast_J, self.fast_ks, self.Kw_inv, self.grid,
                 self.K, self.L, self.x_w, self.Phi, self.Gam, self.limits)
 
     def load(self) -> None:
         """Take the controllers' current states (weights, previous sample, filter)."""
         from flex_slow_nn.core import NNController
+        from flex_slow_nn.residual import ResidualNNController
 
-        if isinstance(self.slow, NNController):
+        if isinstance(self.slow, NNController | ResidualNNController):
             self.W[...] = self.slow._W
             self.V[...] = self.slow._V
             prev = self.slow._prev
             self.prev[...] = 0.0
             if prev is not None:
+                n = len(prev[0])
                 self.prev[0] = 1.0
-                self.prev[1:12] = prev[0]
+                self.prev[1:1 + n] = prev[0]
                 self.prev[12:14] = prev[1]
         if self.x_w.size:
             self.x_w[...] = self.fast.x_w
@@ -180,9 +184,19 @@ class ChainArrays:
         """Write the chain's states (and, from ``out``, the last outputs) into the
         controller objects, so that they read as if they had run the steps themselves."""
         from flex_slow_nn.core import NNController
+        from flex_slow_nn.residual import ResidualNNController
 
         from .chain_kernels_layout import OUT
 
+        if isinstance(self.slow, ResidualNNController) and self.prev[0]:
+            c = self.slow
+            c._W, c._V = self.W.copy(), self.V.copy()
+            c._prev = (self.prev[1:5].copy(), self.prev[12:14].copy())
+            if out is not None:
+                c._z = float(out[OUT["z_norm"]])
+                c._e_f = out[OUT["e_f"]].copy()
+                c._f_hat = out[OUT["f_hat"]].copy()
+                c._u_bar = out[OUT["u_bar"]].copy()
         if isinstance(self.slow, NNController) and self.prev[0]:
             c = self.slow
             c._W, c._V = self.W.copy(), self.V.copy()
@@ -247,15 +261,32 @@ def chain_arrays(program, slow, fast, *, feedback: str = "link", dt: float,
     """
     from flex_fast_hinf.core import FastHinfController, FastLQRController, NoFastController
     from flex_slow_nn.core import ComputedTorqueController, NNController
+    from flex_slow_nn.residual import ResidualNNController
 
-    from .chain_kernels_layout import FAST_HINF, FAST_LQR, FAST_NONE, SLOW_CT, SLOW_NN
+    from .chain_kernels_layout import (
+        FAST_HINF,
+        FAST_LQR,
+        FAST_NONE,
+        SLOW_CT,
+        SLOW_NN,
+        SLOW_RESIDUAL,
+    )
 
     if feedback not in ("link", "rotor"):
         raise ValueError(f"feedback: expected 'link' or 'rotor', got {feedback!r}")
-    slow_f = np.full(12, np.nan)
+    slow_f = np.full(14, np.nan)
     W, V, prev = np.zeros((1, 2)), np.zeros((11, 1)), np.zeros(14)
+    V0 = np.zeros((1, 1))
     p_slow = np.zeros(1)
-    if isinstance(slow, NNController) and slow._kernel is not None:
+    arm = getattr(getattr(slow, "_terms", None), "_arm", None)
+    if isinstance(slow, ResidualNNController) and slow._kernel is not None and arm is not None:
+        g = slow.gains
+        kind = SLOW_RESIDUAL
+        slow_f[2], slow_f[6:10] = g.K_z, (g.Z_M, g.F, g.G, g.kappa)
+        slow_f[12], slow_f[13] = g.omega_n, g.rate_mix
+        W, V, V0 = _f(slow._W).copy(), _f(slow._V).copy(), _f(slow._V0).copy()
+        p_slow = _f(arm.p)
+    elif isinstance(slow, NNController) and slow._kernel is not None:
         g = slow.gains
         kind = SLOW_NN
         slow_f[0:2], slow_f[2:4], slow_f[4:6] = slow._K_D, slow._K_z, slow._Lambda
@@ -290,7 +321,7 @@ def chain_arrays(program, slow, fast, *, feedback: str = "link", dt: float,
                        math.inf if not summer_limit else float(summer_limit)])
     arrays = ChainArrays(_f(program), np.array([kind, 0 if feedback == "link" else 1],
                                                dtype=np.int64),
-                         slow_f, W, V, prev, p_slow, np.array([fkind], dtype=np.int64), p_fast,
+                         slow_f, W, V, V0, prev, p_slow, np.array([fkind], dtype=np.int64), p_fast,
                          J, ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, slow, fast)
     arrays.load()
     return arrays
@@ -324,10 +355,19 @@ def fault(code: int, arrays: ChainArrays, x, modes: int, t: float, dt: float, en
     if code == F_SLOW_INPUT:
         try:
             _read_inputs(SensorView(state, feedback), ref)
+            if not np.isfinite(state.alpha_dot).all():  # the residual set's rotor rate
+                from flex_slow_nn.core import _check
+
+                _check(state.alpha_dot, "state.alpha_dot", (2,))
         except ValueError as exc:
             return ChainFault("slow_controller", str(exc))
         return ChainFault("slow_controller", "state not finite")
     if code == F_SLOW_WEIGHTS:
+        from flex_slow_nn.residual import ResidualNNController
+
+        if isinstance(arrays.slow, ResidualNNController):
+            return ChainFault("slow_controller",
+                              "residual NN weight update produced non-finite values")
         return ChainFault("slow_controller", "NN weight update produced non-finite weights")
     if code == F_SLOW_TORQUE:
         try:

@@ -327,13 +327,20 @@ class ResidualNNController:
 
     @property
     def w_norm(self) -> float:
-        """‖Ŵ‖_F."""
-        return float(np.linalg.norm(self._W))
+        """‖Ŵ‖_F (the kernel's sum of squares when compiled: the compiled chain's float)."""
+        return math.sqrt(self._squares()[0])
 
     @property
     def v_norm(self) -> float:
-        """‖V̂‖_F."""
-        return float(np.linalg.norm(self._V))
+        """‖V̂‖_F (as :attr:`w_norm`)."""
+        return math.sqrt(self._squares()[1])
+
+    def _squares(self):
+        if self._kernel is not None:
+            from .kernels import sq_norms_kernel
+
+            return sq_norms_kernel(self._W, self._V)
+        return float(np.sum(self._W * self._W)), float(np.sum(self._V * self._V))
 
     @property
     def v_change(self) -> float:
