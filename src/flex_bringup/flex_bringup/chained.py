@@ -75,9 +75,10 @@ SPIN_NS = 150_000
 SYNC_PERIODS = 50
 #: The plant's topics the publisher side sends with the control topics (the rest: monitor).
 _CONTROL = {"state_pub"}
-#: Records the compiled loop's ring holds (then realtime drops, lockstep waits): 65 s at
-#: 1 kHz, 13 s at 5 kHz.
+#: Records the compiled loop's ring holds in realtime (then it drops, counted): 65 s at
+#: 1 kHz, 13 s at 5 kHz; and in lockstep (then the loop waits for the publisher side).
 RING_RECORDS = 65_536
+LOCKSTEP_RING = 64
 
 
 class _Tap:
@@ -381,7 +382,7 @@ class ChainedStack:
             self.error = exc
             loop.stop(time.monotonic_ns(), f"chained loop failed: {one_line(exc)}")
         finally:
-            if self.compiled:
+            if self.compiled and self.ring is None:
                 self.chain.sync_back()
             self._done.set()
 
@@ -449,9 +450,9 @@ class _Ring:
     def __init__(self, stack, capacity: int | None = None):
         plant = stack.plant
         nx = plant.model.nx
-        # lockstep: the publisher side's backlog bounds the loop, as the Python loop's queue
-        # did (the loop waits: the run's pace is what writing and publishing allow)
-        self.cap = int(capacity or (QUEUE_PERIODS if plant.lockstep else RING_RECORDS))
+        # lockstep: a short ring couples the loop to the publisher side (it waits: the
+        # run's pace is what writing and publishing allow, within LOCKSTEP_RING periods)
+        self.cap = int(capacity or (LOCKSTEP_RING if plant.lockstep else RING_RECORDS))
         self.SX = np.zeros((self.cap + 1, nx))
         self.SUA = np.zeros((self.cap + 1, 2))
         self.SR = np.full((self.cap + 1, _L.OUT_SIZE), np.nan)
@@ -493,7 +494,10 @@ class _Ring:
             float(loop.cfg.torque_rate_max) * loop_dt, env_arr, *stack.chain.arrays.args(),
             self.SX, self.SUA, self.SR, self.ST, self.head, self.tail, self.ctrl, self.stats)
         end, code, k = self.ended
-        stack.chain.sync_back()
+        answered = [j % self.cap for j in range(int(self.head[0]))[-2:]
+                    if self.ST[j % self.cap, _L.ST_ANSWERED]]
+        if answered:  # the controllers' states and last outputs into their objects
+            stack.chain.arrays.sync_back(self.SR[answered[-1]])
         deadline = time.monotonic() + 10.0  # the executor thread drains what is left
         while (self.taken < int(self.head[0]) and time.monotonic() < deadline
                and not self.ctrl[0]):  # a stop: the caller drains (ChainedStack.flush)

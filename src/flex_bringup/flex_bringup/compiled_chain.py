@@ -211,7 +211,8 @@ class ChainArrays:
 
             if isinstance(self.fast, FastHinfController):
                 self.fast.x_w = self.x_w.copy()
-                i = int(out[OUT["nearest"]])
+                i = out[OUT["nearest"]]
+                i = int(i) if np.isfinite(i) else -1
                 if i >= 0:
                     self.fast.gamma = float(self.fast._gammas[i])
                     self.fast._nearest = i
