@@ -70,12 +70,14 @@ def _kill(proc):
 
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
-    """A lockstep chained run with the bridge on; a watching client on /joint_states, one
-    that subscribes to everything and vanishes, one that asks for an unknown channel."""
+    """A lockstep run with the bridge on (the separate deployment: the compiled chained loop
+    finishes a short lockstep run before a client has subscribed); a watching client on
+    /joint_states, one that subscribes to everything and vanishes, one that asks for an
+    unknown channel."""
     port = free_port()
     run_dir = tmp_path_factory.mktemp("foxglove") / "live"
     proc = subprocess.Popen(
-        [*FLEXARM, "run", "--deployment", "chained", "--duration", str(DURATION),
+        [*FLEXARM, "run", "--deployment", "separate", "--duration", str(DURATION),
          "--run-dir", str(run_dir), "--foxglove", str(port), "--json", "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     clients = []

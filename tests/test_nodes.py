@@ -336,8 +336,9 @@ def test_warm_up_runs_the_kernels_on_a_copy_and_leaves_the_controllers_as_built(
     from flex_slow_nn.factory import SensorView, make_slow_controller
     from flex_trajectory.core import Reference
 
-    slow = SlowControllerNode(context=ros_context, parameter_overrides=_params())
-    fast = FastControllerNode(context=ros_context, parameter_overrides=_params())
+    # the tuned set: its NN adapts at rest too, so a state left behind would show
+    slow = SlowControllerNode(context=ros_context, parameter_overrides=_params(gains="tuned"))
+    fast = FastControllerNode(context=ros_context, parameter_overrides=_params(gains="tuned"))
     try:
         x = np.zeros(16)
         x[2] = 2e-3

@@ -198,3 +198,14 @@ def test_run_script_is_installed_for_ros2_run():
     installed = ROOT / "install" / "flex_bringup" / "lib" / "flex_bringup" / "run_stack.sh"
     if (ROOT / "install").is_dir():
         assert installed.is_file()
+
+
+def test_the_run_script_defaults_to_the_default_gain_set():
+    """``run_stack.sh`` (bash) starts with the same gain set as ``flexarm run`` and the
+    nodes (flex_msgs_util.names.DEFAULT_GAINS)."""
+    import re
+
+    from flex_msgs_util.names import DEFAULT_GAINS
+
+    text = (SRC / "flex_bringup" / "scripts" / "run_stack.sh").read_text()
+    assert re.search(rf"^controller=snhc; gains={DEFAULT_GAINS};", text, re.M)

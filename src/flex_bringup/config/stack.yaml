@@ -52,7 +52,7 @@
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
     controller: 'nn'  # slow controller: nn (SNHC), computed_torque (SCLC) or pd (NN off) (read-only)
-    gains: 'tuned'  # controller parameter set (read-only)
+    gains: 'residual'  # controller parameter set (read-only)
     feedback: 'link'  # what the slow loop closes on: link angle θ or rotor angle α (read-only)
     nn_seed: -1  # seed of random initial NN weights V̂(0) (-1 = the set's default) (read-only)
     tracking_error_max: 0.5  # tracking envelope |θd − θ| [rad] (read-only)
@@ -70,7 +70,7 @@
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
     controller: 'hinf'  # fast controller: hinf (SNHC), lqr (SCLC) or none (u_f = 0) (read-only)
-    gains: 'tuned'  # controller parameter set (read-only)
+    gains: 'residual'  # controller parameter set (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
     source.slow_torque: 'slow_controller'  # node allowed to publish slow_torque ('' = any publisher) (read-only)
 /**/torque_summer:

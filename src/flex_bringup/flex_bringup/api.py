@@ -30,6 +30,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["StackRun", "load_bag", "run_stack", "simulate", "study"]
 
 
@@ -43,7 +45,7 @@ def _params(params):
     return load_params(str(params))
 
 
-def simulate(controller: str = "snhc", gains: str = "tuned", duration: float = 6.0, *,
+def simulate(controller: str = "snhc", gains: str = DEFAULT_GAINS, duration: float = 6.0, *,
              dt: float = 1e-3, params=None, **stack_options):
     """Run the closed loop offline (no ROS) and return every signal.
 
@@ -124,7 +126,7 @@ class StackRun:
         return self.summary["outcome"]
 
 
-def run_stack(controller: str = "snhc", gains: str = "tuned", mode: str = "lockstep",
+def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = "lockstep",
               duration: float = 6.0, *, deployment: str = "separate", out="out",
               run_dir=None, params=None, control_period: float | None = None,
               timeout: float | None = None, executor: str = "events",

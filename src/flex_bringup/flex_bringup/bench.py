@@ -55,6 +55,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["format_results", "run_benchmarks"]
 
 DEPLOYMENTS = ("separate", "composed", "chained")
@@ -205,7 +207,7 @@ def bench_stack(deployment: str, mode: str, rate_hz: float, duration: float,
 
     out = Path(tempfile.mkdtemp(prefix=f"{deployment}-{mode}-{int(rate_hz)}-", dir=workdir))
     try:
-        run_experiment("snhc", "tuned", mode, duration, None, out, deployment=deployment,
+        run_experiment("snhc", DEFAULT_GAINS, mode, duration, None, out, deployment=deployment,
                        control_period=1.0 / rate_hz, progress=False, record=record,
                        timeout=120 + 60 * duration)
     except RunError as exc:

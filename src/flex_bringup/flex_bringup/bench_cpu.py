@@ -34,6 +34,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["FLOOR_JOINTS", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
            "bench_transport_floor", "cpu_leaf", "floor_ms", "message_pattern", "proc_cpu_s"]
 
@@ -420,7 +422,7 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     cpu.on_start = graph.watching.set
     cpu.start()
     try:
-        run_experiment(controller, "tuned", mode, duration, None, out,
+        run_experiment(controller, DEFAULT_GAINS, mode, duration, None, out,
                        deployment="separate", control_period=1.0 / rate_hz, progress=False,
                        record=record, timeout=120 + 60 * duration, domain=domain)
     except RunError as exc:

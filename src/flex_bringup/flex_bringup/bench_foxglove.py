@@ -32,6 +32,8 @@ import threading
 import time
 from pathlib import Path
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["bench_bridge", "format_bridge"]
 
 _STOPPED = re.compile(r"stopped: forwarded (\d+) messages on (\d+) topics, dropped (\d+)")
@@ -103,8 +105,9 @@ def _one(deployment, rate_hz, duration, workdir, bridge: bool) -> dict:
     port = _free_port() if bridge else None
     watcher = _Watcher(port) if bridge else None
     try:
-        run_experiment("snhc", "tuned", "realtime", duration, None, out, deployment=deployment,
-                       control_period=1.0 / rate_hz, progress=False, record=True,
+        run_experiment("snhc", DEFAULT_GAINS, "realtime", duration, None, out,
+                       deployment=deployment, control_period=1.0 / rate_hz, progress=False,
+                       record=True,
                        timeout=120 + 60 * duration, foxglove=port)
     except RunError as exc:
         leaf = {"error": str(exc)}

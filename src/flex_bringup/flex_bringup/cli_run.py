@@ -8,7 +8,7 @@ import shutil
 import time
 from pathlib import Path
 
-from flex_msgs_util.names import DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
+from flex_msgs_util.names import DEFAULT_GAINS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 
 from .cli_common import EXIT, UserError, add_common, note, subparser
 from .foxglove_options import add_foxglove_options, checked
@@ -224,7 +224,7 @@ def add_commands(sub) -> None:
                   "plot")
     p.add_argument("--controller", choices=["snhc", "sclc"], default="snhc",
                    help="SNHC (NN + H∞) or SCLC (computed torque + LQR)")
-    p.add_argument("--gains", choices=GAIN_SETS, default="tuned",
+    p.add_argument("--gains", choices=GAIN_SETS, default=DEFAULT_GAINS,
                    help="controller parameter set (README: 'paper', 'tuned', 'residual')")
     p.add_argument("--mode", choices=MODES, default="lockstep", help="timing mode")
     p.add_argument("--deployment", choices=DEPLOYMENTS, default="separate",

@@ -14,7 +14,14 @@ import argparse
 import os
 import sys
 
-from flex_msgs_util.names import CONTROLLERS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
+from flex_msgs_util.names import (
+    CONTROLLERS,
+    DEFAULT_GAINS,
+    DEPLOYMENTS,
+    EXECUTORS,
+    GAIN_SETS,
+    MODES,
+)
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
 __all__ = ["check_arm_files", "documented_classes", "interfaces_md", "node_classes",
@@ -44,7 +51,7 @@ def documented_classes() -> dict:
     return {**node_classes(), "foxglove_bridge": FoxgloveBridge}
 
 
-def run_overrides(controller: str = "snhc", gains: str = "tuned", mode: str = "lockstep",
+def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = "lockstep",
                   duration: float = 6.0, params_file: str = "", *,
                   control_period: float = 0.001, executor: str = "events",
                   recorder: str = "", bag: str = "", slow: str = "", fast: str = "",
@@ -221,7 +228,7 @@ def main(argv=None) -> int:
     """``python -m flex_bringup.config``: write a run's params file, or the generated docs."""
     ap = argparse.ArgumentParser(prog="python -m flex_bringup.config", description=__doc__)
     ap.add_argument("--controller", default="snhc")
-    ap.add_argument("--gains", default="tuned")
+    ap.add_argument("--gains", default=DEFAULT_GAINS)
     ap.add_argument("--mode", default="lockstep")
     ap.add_argument("--duration", type=float, default=6.0)
     ap.add_argument("--params", default="")

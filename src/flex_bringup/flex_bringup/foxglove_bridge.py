@@ -386,6 +386,10 @@ class FoxgloveBridge(Node):
         self._subs.clear()
         if self._server is None:
             return ""
+        if self._sim_now != self._sent_time[1]:  # the newest sim time, throttled until now
+            self._server.broadcast_time(self._sim_now)
+            self._sent_time = (time.monotonic_ns(), self._sim_now)
+            time.sleep(0.05)  # the SDK sends from its own thread: let it go out
         self._server.stop()
         line = self.summary_line()
         self.get_logger().info(f"stopped: {line}")

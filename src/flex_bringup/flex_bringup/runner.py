@@ -22,6 +22,8 @@ import threading
 import time
 from pathlib import Path
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["RunError", "find_run_script", "run_experiment"]
 
 #: Seconds the script gets to stop the nodes after SIGTERM before its group is killed.
@@ -123,7 +125,7 @@ def _progress_line(sim_s, duration, t0, t_first, period=0.001):
             f"{period * 1e3:g} ms | rtf {rate:6.3f} | ETA {eta:5.0f} s")
 
 
-def run_experiment(controller: str = "snhc", gains: str = "tuned", mode: str = "lockstep",
+def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = "lockstep",
                    duration: float = 6.0, params_file=None, out_dir=None, *,
                    deployment: str = "separate", control_period: float | None = None,
                    timeout: float | None = None, executor: str | None = None,

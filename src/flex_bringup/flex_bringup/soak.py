@@ -26,6 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
+from flex_msgs_util.names import DEFAULT_GAINS
+
 __all__ = ["format_soak", "run_soak"]
 
 
@@ -131,7 +133,7 @@ def run_soak(minutes: float = 10.0, deployment: str = "chained", rate_hz: float 
 
     def run():
         try:
-            box["bag"] = run_experiment("snhc", "tuned", "realtime", duration, None, out,
+            box["bag"] = run_experiment("snhc", DEFAULT_GAINS, "realtime", duration, None, out,
                                         deployment=deployment, control_period=1.0 / rate_hz,
                                         timeout=wall + 600, progress=False,
                                         stop_event=stop)

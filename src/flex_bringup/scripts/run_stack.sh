@@ -65,7 +65,7 @@ find_root() {
 }
 ROOT="$(find_root)"
 
-controller=snhc; gains=tuned; mode=lockstep; deployment=separate; duration=6.0
+controller=snhc; gains=residual; mode=lockstep; deployment=separate; duration=6.0
 params=""; plant_params=""; out=""; control_period=""; rate=""; run_timeout=""
 executor=events; rt_priority=0; cpu=-1; record=1; foxglove_port=""; foxglove_host=127.0.0.1
 while [[ $# -gt 0 ]]; do

@@ -22,7 +22,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from flex_msgs_util.names import FAST_CONTROLLERS, GAIN_SETS
+from flex_msgs_util.names import DEFAULT_GAINS, FAST_CONTROLLERS, GAIN_SETS
 from flex_msgs_util.node import PairingNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
@@ -41,7 +41,7 @@ class FastControllerNode(PairingNode):
     PARAMS = (*ARM_PARAMS,
               ParamSpec("controller", "hinf", "fast controller: hinf (SNHC), lqr (SCLC) or "
                         "none (u_f = 0)", choices=FAST_CONTROLLERS, read_only=True),
-              ParamSpec("gains", "tuned", "controller parameter set", choices=GAIN_SETS,
+              ParamSpec("gains", DEFAULT_GAINS, "controller parameter set", choices=GAIN_SETS,
                         read_only=True),
               source_param("joint_states"), source_param("slow_torque"))
     slots = ("state", "slow")

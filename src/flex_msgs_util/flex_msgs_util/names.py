@@ -15,6 +15,7 @@ __all__ = [
     "EXECUTORS",
     "FAST_CONTROLLERS",
     "FEEDBACK",
+    "DEFAULT_GAINS",
     "GAIN_SETS",
     "JOINTS",
     "MODES",
@@ -39,6 +40,9 @@ DEPLOYMENTS = ("separate", "composed", "chained")
 #: Controller parameter sets: the paper's values as published, our tuned NN, and the residual
 #: NN on the nominal inverse dynamics with the faithful H∞ (README "Parameter sets").
 GAIN_SETS = ("paper", "tuned", "residual")
+#: The set a run uses unless told otherwise (README "Parameter sets": the one that meets
+#: the targets of issue 15; `tuned` and `paper` stay selectable).
+DEFAULT_GAINS = "residual"
 #: Composite controllers: slow and fast parts.
 CONTROLLERS = {"snhc": ("nn", "hinf"), "sclc": ("computed_torque", "lqr")}
 #: Slow controllers (``pd``: the NN's PD + robust term with the network off, an ablation).

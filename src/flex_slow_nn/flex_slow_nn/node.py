@@ -34,7 +34,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flex_msgs_util.names import FEEDBACK, GAIN_SETS, JOINTS, SLOW_CONTROLLERS
+from flex_msgs_util.names import DEFAULT_GAINS, FEEDBACK, GAIN_SETS, JOINTS, SLOW_CONTROLLERS
 from flex_msgs_util.node import PairingNode, run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import MONITOR_QOS, control_qos
@@ -60,7 +60,7 @@ class SlowControllerNode(PairingNode):
     PARAMS = (*ARM_PARAMS,
               ParamSpec("controller", "nn", "slow controller: nn (SNHC), computed_torque "
                         "(SCLC) or pd (NN off)", choices=SLOW_CONTROLLERS, read_only=True),
-              ParamSpec("gains", "tuned", "controller parameter set", choices=GAIN_SETS,
+              ParamSpec("gains", DEFAULT_GAINS, "controller parameter set", choices=GAIN_SETS,
                         read_only=True),
               ParamSpec("feedback", "link", "what the slow loop closes on: link angle θ or "
                         "rotor angle α", choices=FEEDBACK, read_only=True),
