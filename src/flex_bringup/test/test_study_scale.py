@@ -34,15 +34,18 @@ def test_full_plan_has_1000_plants_and_the_12_s_paper_rotor_run():
     P = S._sizes(False)
     plan = S._plan(P, S.SCENARIOS)
     mc = [j for j in plan if j["section"] == "mc"]
-    assert len(mc) == 2 * 1000 and P["mc_draws"] == 1000
+    n_configs = len(P["mc_configs"])  # tuned, sclc, residual, residual with the NN off
+    assert len(mc) == n_configs * 1000 and P["mc_draws"] == 1000 and n_configs == 4
     # the same distribution as before: draw k is the same plant whatever the size
-    assert mc[2 * 49]["params"] == S.mc_draw(49).to_dict()
+    assert mc[n_configs * 49]["params"] == S.mc_draw(49).to_dict()
     pr = [j for j in plan if j["section"] == "claims_short" and j["key"] == "paper_rotor_20us"]
     assert len(pr) == 1 and pr[0]["duration"] == P["claims_s"] == 12.0
     assert pr[0]["cost"] == pytest.approx(12.0 / 2e-5)
-    # the estimate of the plan: its size, and the 12 s run at 20 µs as the longest job
+    # the estimate of the plan: its size, and its longest job
     est = J.Runner(workers=2, progress=False).estimate(_run_any, plan)
     assert est["to_run"] == len(plan) > 2000
-    assert est["longest_s"] == pytest.approx(6e5 * J.DEFAULT_SECONDS_PER_COST)
+    longest = max(plan, key=lambda j: j.get("cost", 1.0))  # the residual set's 20 trials
+    assert longest["cost"] >= 6e5  # (the 12 s run at 20 µs is 6e5 periods)
+    assert est["longest_s"] == pytest.approx(longest["cost"] * J.DEFAULT_SECONDS_PER_COST)
     total = sum(j.get("cost", 1.0) for j in plan) * J.DEFAULT_SECONDS_PER_COST
     assert total / 2 <= est["seconds"] < total / 2 + est["longest_s"]
