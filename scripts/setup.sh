@@ -121,6 +121,10 @@ rn = ResidualNNController(ArmParams(), seed=0, compiled=True)
 for _ in range(2):
     rn.step(S(theta=z, theta_dot=z, alpha_dot=z), S(pos=z + 0.1, vel=z + 0.1, acc=z), 1e-3)
 FastLQRController(compiled=True).step(s.state, z + 0.1, 1e-3)
+from flex_fast_hinf.core import FastHinfController
+from flex_fast_hinf.design import HinfWeights
+for w in (HinfWeights.paper(), HinfWeights.tuned()):  # the schedules' disk cache
+    FastHinfController(ArmParams(), w)
 from flex_bringup.closed_loop import build_stack, run_offline
 from flex_bringup.compiled_chain import CompiledChain
 st = build_stack("sclc", "tuned")

@@ -242,7 +242,9 @@ class FastHinfController(_FastBase):
         params = params if params is not None else ArmParams()
         self.weights = weights if weights is not None else HinfWeights.paper()
         sp = design_model(params)
-        schedule = GainSchedule.build(lambda t: design_hinf(sp, t, self.weights), n_grid)
+        schedule = GainSchedule.build(lambda t: design_hinf(sp, t, self.weights), n_grid,
+                                      cache_key=("hinf", sp.model.params.to_dict(),
+                                                 self.weights))
         super().__init__(params, schedule, sp, compiled)
         # Filter system: ẋ_w = A_w x_w + B_w [u_f; y] with W_t on u_f (2), W_s on y (4).
         Ag = schedule.designs[0].plant[0]
@@ -307,7 +309,9 @@ class FastLQRController(_FastBase):
         params = params if params is not None else ArmParams()
         self.weights = weights if weights is not None else LQRWeights()
         sp = design_model(params)
-        schedule = GainSchedule.build(lambda t: design_lqr(sp, t, self.weights), n_grid)
+        schedule = GainSchedule.build(lambda t: design_lqr(sp, t, self.weights), n_grid,
+                                      cache_key=("lqr", sp.model.params.to_dict(),
+                                                 self.weights))
         super().__init__(params, schedule, sp, compiled)
         self._K_grid = np.ascontiguousarray(schedule._K, dtype=float)
         self._L_c = np.eye(8)

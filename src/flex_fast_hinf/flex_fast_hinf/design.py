@@ -64,7 +64,14 @@ design with K_m = K∞ on all 16 states (the controller runs the filters).
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
 import math
+import os
+import pickle
+import sys
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -466,6 +473,46 @@ def _fold(theta2):
     return abs((float(theta2) + np.pi) % (2.0 * np.pi) - np.pi)
 
 
+@functools.cache
+def _design_code_version() -> str:
+    """A hash of what a gain schedule depends on besides its key: the source of the design
+    code (this package's design and synthesis, the plant model it linearises) and the
+    versions of the numerical libraries."""
+    import importlib.metadata as md
+
+    from flex_plant_sim import linear, model, modes, params, singular
+
+    from . import synthesis
+
+    digest = hashlib.sha256()
+    for mod in (sys.modules[__name__], synthesis, model, modes, params, singular, linear):
+        digest.update(Path(mod.__file__).read_bytes())
+    for dist in ("numpy", "scipy", "control", "slycot"):
+        try:
+            digest.update(f"{dist}={md.version(dist)}".encode())
+        except md.PackageNotFoundError:
+            pass
+    return digest.hexdigest()
+
+
+def _schedule_cache(key, n_grid: int) -> Path | None:
+    """Where the schedule of ``key`` is kept: ``__pycache__/schedules/<hash>.pkl`` beside
+    this module (a per-user temporary folder when that is not writable; None when neither
+    is)."""
+    name = hashlib.sha256(repr((key, int(n_grid), _design_code_version())).encode())
+    for folder in (Path(__file__).parent / "__pycache__" / "schedules",
+                   Path(tempfile.gettempdir()) / f"flexarm-schedules-{os.getuid()}"):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            continue
+        # Only a folder of this user's (a pickle is read back): a shared temporary folder
+        # someone else created is not used.
+        if os.access(folder, os.W_OK) and folder.stat().st_uid == os.getuid():
+            return folder / f"{name.hexdigest()[:32]}.pkl"
+    return None
+
+
 class GainSchedule:
     """Designs on a θ̄2 grid over [0, π], gains linearly interpolated in θ̄2.
 
@@ -491,12 +538,40 @@ class GainSchedule:
         self._h = np.diff(self.grid)
 
     @classmethod
-    def build(cls, design_fn, n_grid: int = 13):
+    def build(cls, design_fn, n_grid: int = 13, cache_key=None):
         """Compute ``design_fn(theta2)`` on ``n_grid`` points of [0, π] (start-up cost).
 
         Points whose design raises RuntimeError (no admissible γ) are recorded in
         ``failed`` and left out of the schedule.
+
+        ``cache_key`` (any repr-stable description of what ``design_fn`` designs: kind,
+        arm parameters, weights): the schedule is kept on disk (:func:`_schedule_cache`)
+        under a hash of the key, ``n_grid`` and the source of the design code, and read
+        back instead of designed again (a node, a test or a study worker then starts in
+        milliseconds instead of 0.6-1.6 s; the γ bisections are deterministic).
         """
+        path = _schedule_cache(cache_key, n_grid) if cache_key is not None else None
+        if path is not None and path.is_file():
+            try:
+                with open(path, "rb") as fh:
+                    cached = pickle.load(fh)
+                if isinstance(cached, cls):
+                    return cached
+            except Exception:  # noqa: BLE001 - a damaged or foreign file: design again
+                pass
+        schedule = cls._design(design_fn, n_grid)
+        if path is not None:
+            try:
+                tmp = path.with_suffix(f".{os.getpid()}.tmp")
+                with open(tmp, "wb") as fh:
+                    pickle.dump(schedule, fh, protocol=pickle.HIGHEST_PROTOCOL)
+                os.replace(tmp, path)  # atomic: parallel processes may write it at once
+            except OSError:
+                pass  # a read-only install: design every time
+        return schedule
+
+    @classmethod
+    def _design(cls, design_fn, n_grid: int):
         designs, failed = [], []
         for t in np.linspace(0.0, np.pi, n_grid):
             try:

@@ -355,3 +355,52 @@ def test_manifold_series_equals_the_rows():
                 qr, dr = man(th[r], thd[r], ub[r])
                 np.testing.assert_allclose(q[r], qr, rtol=1e-13, atol=1e-16)
                 np.testing.assert_allclose(d[r], dr, rtol=1e-13, atol=1e-16)
+
+
+# ---------------------------------------------------------------------------------------
+# the on-disk schedule cache
+# ---------------------------------------------------------------------------------------
+def test_schedule_cache_reads_back_and_keys_on_inputs(tmp_path, monkeypatch):
+    """A second build with the same key designs nothing and returns the same gains; another
+    key, a changed code hash or a damaged file designs again."""
+    import flex_fast_hinf.design as design
+
+    def where(key, n_grid):
+        name = abs(hash(repr((key, n_grid, design._design_code_version()))))
+        return tmp_path / f"{name}.pkl"
+
+    monkeypatch.setattr(design, "_schedule_cache", where)
+    calls = []
+
+    def lqr(weights):
+        def fn(t):
+            calls.append(t)
+            return design_lqr(SP, t, weights)
+        return fn
+
+    w = LQRWeights()
+    first = GainSchedule.build(lqr(w), n_grid=3, cache_key=("lqr", w))
+    assert len(calls) == 3
+    again = GainSchedule.build(lqr(w), n_grid=3, cache_key=("lqr", w))
+    assert len(calls) == 3  # read back: no design ran
+    assert np.array_equal(again._K, first._K)
+    assert [d.theta2 for d in again.designs] == [d.theta2 for d in first.designs]
+
+    w2 = LQRWeights(q_pos=50.0)
+    other = GainSchedule.build(lqr(w2), n_grid=3, cache_key=("lqr", w2))
+    assert len(calls) == 6
+    assert not np.allclose(other._K, first._K)
+
+    design._design_code_version.cache_clear()
+    monkeypatch.setattr(design, "_design_code_version", lambda: "another version")
+    GainSchedule.build(lqr(w), n_grid=3, cache_key=("lqr", w))
+    assert len(calls) == 9
+
+    where(("lqr", w), 3).write_bytes(b"not a pickle")
+    damaged = GainSchedule.build(lqr(w), n_grid=3, cache_key=("lqr", w))
+    assert len(calls) == 12
+    assert np.array_equal(damaged._K, first._K)
+    # Without a key nothing is cached.
+    GainSchedule.build(lqr(w), n_grid=3)
+    GainSchedule.build(lqr(w), n_grid=3)
+    assert len(calls) == 18
