@@ -123,7 +123,7 @@ for _ in range(2):
 FastLQRController(compiled=True).step(s.state, z + 0.1, 1e-3)
 from flex_fast_hinf.core import FastHinfController
 from flex_fast_hinf.design import HinfWeights
-for w in (HinfWeights.paper(), HinfWeights.tuned()):  # the schedules' disk cache
+for w in (HinfWeights.paper(), HinfWeights.tuned()):  # the schedules (disk cache)
     FastHinfController(ArmParams(), w)
 from flex_bringup.closed_loop import build_stack, run_offline
 from flex_bringup.compiled_chain import CompiledChain

@@ -11,4 +11,6 @@ export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(($$ % 100 + 1))}"
 export MPLBACKEND="${MPLBACKEND:-Agg}"
 
 .venv/bin/ruff check src tests
-exec .venv/bin/python -m pytest -q "$@"
+# Two workers (pytest-xdist), each taking whole modules (their fixtures run once): each
+# worker gets its own block of ROS domains (flex_msgs_util.testing). `-n 0` runs serially.
+exec .venv/bin/python -m pytest -q -n 2 --dist loadscope "$@"

@@ -19,11 +19,14 @@ from pathlib import Path
 
 import pytest
 
-#: The quick plan with runs of 0.1-0.4 s (about 45 jobs).
+#: The quick plan with runs of 0.1-0.4 s (97 jobs, about 11 s of work: the analyses take
+#: most of it).
 TINY = dict(claims_s=0.3, claims=["paper", "tuned"], lr_rates=[1.0], lr_s=0.2,
             trials=dict(repeat=2, t_move=0.1, t_hold=0.05), trial_configs=["tuned"],
             tradeoff_s=0.2, omega_n=[4.0], K_D=[2.5], mc_draws=6, mc_s=0.4, scen_s=0.2,
-            paper_rotor_s=0.002, n_grid=2, div_s=0.01)
+            paper_rotor_s=0.002, n_grid=2, div_s=0.01, set_s=0.3,
+            set_trials=dict(repeat=2, t_move=0.1, t_hold=0.05),
+            mech_trials=dict(repeat=2, t_move=0.1, t_hold=0.05))
 BIN = Path(sys.executable).parent
 
 

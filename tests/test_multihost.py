@@ -44,12 +44,12 @@ Skips
     the reason. The namespaces are always removed (their processes, from ``ip netns pids``,
     killed first); the fixture fails if one of them is still listed afterwards.
 
-Domain: ``215 + pid % 18`` in the namespaces. Their UDP ports (7400 + 250 * domain + ...) lie
-above Linux's ephemeral range (32768-60999, which domains 102-214 fall into: a port some
-socket already holds moves a participant to another port, and unicast peers miss it), and
-away from the other tests' domains 1..199 (the namespaces share /dev/shm, where Fast DDS names
-its shared-memory ports by port number). The ``one-host`` run takes a free domain
-(:func:`flex_bringup.domain.choose_domain`).
+Domain: ``223 + pid % 10`` in the namespaces (215..222 are two other tests'). Their UDP ports
+(7400 + 250 * domain + ...) lie above Linux's ephemeral range (32768-60999, which domains
+102-214 fall into: a port some socket already holds moves a participant to another port, and
+unicast peers miss it), and away from the other tests' domains 1..100 (the namespaces share
+/dev/shm, where Fast DDS names its shared-memory ports by port number). The ``one-host`` run
+takes a free domain (:func:`flex_bringup.domain.choose_domain`).
 """
 
 import contextlib
@@ -271,7 +271,7 @@ def node_env(domain: int, discovery: dict, log_dir: Path) -> dict:
 
 def namespace_domain() -> int:
     """The ROS domain of a run inside the namespaces (see the module docstring)."""
-    return 215 + os.getpid() % 18
+    return 223 + os.getpid() % 10
 
 
 class Procs:

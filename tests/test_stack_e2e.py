@@ -385,8 +385,10 @@ def test_flexarm_run_sigterm_stops_every_node_and_finalises_the_bag(tmp_path):
 def test_run_script_refuses_a_domain_with_another_stack(tmp_path):
     """Two stacks on one domain would mix: a domain with a node named like a stack node is
     refused with one line (exit 2) before anything starts."""
-    # 215..232: outside Linux's ephemeral port range (domains 102..214 put DDS ports there)
-    domain = str(os.getpid() % 8 + 215)
+    # 215..232: outside Linux's ephemeral port range (domains 102..214 put DDS ports there);
+    # 215..218 is this test's, 219..222 the walkthrough's, 223..232 the multi-host tests'
+    # (pytest-xdist may run them at once)
+    domain = str(os.getpid() % 4 + 215)
     env = _env(ROS_DOMAIN_ID=domain)
     squatter = subprocess.Popen([sys.executable, "-c", (
         "import rclpy, time\nrclpy.init()\nn = rclpy.create_node('plant')\n"

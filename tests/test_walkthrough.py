@@ -143,7 +143,8 @@ def recorded(tmp_path_factory):
 
 
 def test_the_bag_plays_back_on_sim_time(recorded, tmp_path):
-    env = _env({"ROS_DOMAIN_ID": str(os.getpid() % 8 + 224)})  # outside the ephemeral ports
+    # outside the ephemeral ports; 219..222 is this test's (see test_stack_e2e.py)
+    env = _env({"ROS_DOMAIN_ID": str(os.getpid() % 4 + 219)})
     listener = subprocess.Popen([*FLEXARM, "echo", "/clock", "--count", "5", "--timeout",
                                  "60"], env=env, stdout=subprocess.PIPE, text=True)
     # The player waits for subscribers on the topics it plays (/clock is not one of them):

@@ -9,6 +9,9 @@ anything, the run script asks :func:`choose_domain`:
   stack); else the run is refused with one line;
 * without it, random domains in 1..100 are probed (discovery for ``wait`` seconds, 3.5 by
   default: a running process announces itself every 3 s) until one has no participant.
+  ``FLEXARM_DOMAINS`` (``lo-hi`` or a comma list, in 0..232) narrows that pool: the test
+  set-up gives each pytest worker its own, so a run started by one test never lands on
+  the domain of another worker's nodes between two of its probes.
 
 ``python -m flex_bringup.domain [--wait S] [--tries N]`` prints the domain id on stdout, or
 one line on stderr and exit code 2.
@@ -24,7 +27,7 @@ import sys
 
 from flex_msgs_util.names import NODES, RECORDER
 
-__all__ = ["STACK_NODE_NAMES", "choose_domain", "nodes_on_domain"]
+__all__ = ["STACK_NODE_NAMES", "choose_domain", "domain_pool", "nodes_on_domain"]
 
 STACK_NODE_NAMES = (*NODES, RECORDER)
 
@@ -61,6 +64,30 @@ def nodes_on_domain(domain: int, wait: float = 3.5) -> list[str]:
     return [n for n in out.stdout.split() if n]
 
 
+def domain_pool(spec: str | None) -> list[int]:
+    """The domains a run may pick: 1..100, or ``spec`` (``"lo-hi"`` or ``"a,b,c"``).
+
+    Raises
+    ------
+    ValueError
+        A ``spec`` that is not such a list of domains in 0..232 (the message names
+        ``FLEXARM_DOMAINS``).
+    """
+    if spec in (None, ""):
+        return list(range(1, 101))
+    try:
+        pool = []
+        for part in spec.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            pool.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+    except ValueError:
+        pool = []
+    if not pool or not all(0 <= d <= 232 for d in pool):
+        raise ValueError(f"FLEXARM_DOMAINS: expected 'lo-hi' or 'a,b,...' with domains in "
+                         f"0..232, got {spec!r}")
+    return sorted(set(pool))
+
+
 def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 8) -> int:
     """The domain for a run (see the module docstring).
 
@@ -84,7 +111,8 @@ def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 
                              "another run is using it; pick another ROS_DOMAIN_ID or unset "
                              "it")
         return domain
-    candidates = random.sample(range(1, 101), k=min(int(tries), 100))
+    pool = domain_pool(os.environ.get("FLEXARM_DOMAINS"))
+    candidates = random.sample(pool, k=min(int(tries), len(pool)))
     for domain in candidates:
         if not nodes_on_domain(domain, wait):
             return domain

@@ -2,7 +2,8 @@
 
 Importing this module sets, before rclpy is imported by a test: DDS discovery on this machine
 only (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``), a per-process ``ROS_DOMAIN_ID`` (1..100)
-unless one is set, the Agg matplotlib backend and one BLAS thread. Each package's
+unless one is set (one block of 1..100 per pytest-xdist worker), the Agg matplotlib backend and one
+BLAS thread. Each package's
 ``test/conftest.py`` imports the fixtures from here, so ``colcon test`` and the workspace's
 pytest run see the same set-up.
 """
@@ -14,6 +15,28 @@ import time
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(os.getpid() % 100 + 1))
+
+
+def _worker_domains(base: int, worker: str | None, workers: int) -> tuple[int, str]:
+    """``(ROS_DOMAIN_ID, FLEXARM_DOMAINS)`` of a test process: pytest-xdist worker
+    ``gw<i>`` of ``workers`` gets the i-th of ``workers`` equal blocks of 1..100, its own
+    domain at ``base``'s offset in the block, and the rest of the block as the pool that
+    the runs it starts pick from (:func:`flex_bringup.domain.choose_domain`); without
+    xdist, one block. Parallel workers and their runs never share a domain."""
+    index = int(worker[2:]) if worker and worker[2:].isdigit() else 0
+    size = 100 // max(1, workers)
+    lo = 1 + size * min(index, max(1, workers) - 1)
+    own = lo + (base - 1) % size
+    pool = ",".join(str(d) for d in range(lo, lo + size) if d != own)
+    return own, pool
+
+
+if 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 100 or os.environ.get("PYTEST_XDIST_WORKER"):
+    _own, _pool = _worker_domains(int(os.environ["ROS_DOMAIN_ID"]),
+                                  os.environ.get("PYTEST_XDIST_WORKER"),
+                                  int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
+    os.environ["ROS_DOMAIN_ID"] = str(_own)
+    os.environ.setdefault("FLEXARM_DOMAINS", _pool)
 os.environ["MPLBACKEND"] = "Agg"  # tests never open windows
 # Small dense problems on a 2-core machine: BLAS threads only add contention.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
