@@ -15,6 +15,7 @@ normalisation the shapes are mass-orthonormal and EI∫φ_j''φ_k'' dx = ω_j² 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from scipy.optimize import brentq
@@ -79,8 +80,23 @@ def _tip_matrix(bl, length, rho, M_t, J_t):
 
 
 def _det(bl, length, rho, M_t, J_t):
-    m = _tip_matrix(bl, length, rho, M_t, J_t)
-    return m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    """det of :func:`_tip_matrix` at a scalar β l (the same operations on scalars, without
+    building the array: brentq calls it ~15 times per root)."""
+    b = bl / length
+    ch, sh, c, s = np.cosh(bl), np.sinh(bl), np.cos(bl), np.sin(bl)
+    jt = b**3 * J_t / rho
+    mt = b * M_t / rho
+    m00, m01 = ((ch + c) - jt * (sh + s)) / ch, ((sh + s) - jt * (ch - c)) / ch
+    m10, m11 = ((sh - s) + mt * (ch - c)) / ch, ((ch + c) + mt * (sh - s)) / ch
+    return m00 * m11 - m01 * m10
+
+
+@functools.lru_cache(maxsize=8)
+def _gauss(n: int):
+    """Gauss-Legendre points and weights on [-1, 1] (read-only; one computation per n)."""
+    xg, wg = np.polynomial.legendre.leggauss(n)
+    xg.flags.writeable = wg.flags.writeable = False
+    return xg, wg
 
 
 def clamped_mass_modes(
@@ -93,6 +109,9 @@ def clamped_mass_modes(
     n_gauss: int = 24,
 ) -> ModeSet:
     """Compute the first ``n_modes`` clamped-mass mode shapes of a link.
+
+    The sets are kept (least recently used, 64 of them) under their arguments: a study
+    builds the same links many times. Their arrays are read-only for that reason.
 
     Parameters
     ----------
@@ -116,23 +135,27 @@ def clamped_mass_modes(
     """
     if not 1 <= n_modes <= 8:
         raise ValueError(f"n_modes: expected 1..8, got {n_modes}")
+    return _modes(int(n_modes), float(rho), float(EI), float(length), float(M_t), float(J_t),
+                  int(n_gauss))
+
+
+@functools.lru_cache(maxsize=64)
+def _modes(n_modes, rho, EI, length, M_t, J_t, n_gauss) -> ModeSet:
     # Bracket the roots of the determinant in β l on a fine grid, then refine each.
     grid = np.linspace(1e-3, (n_modes + 1.5) * np.pi, 4000 * (n_modes + 2))
     m = _tip_matrix(grid, length, rho, M_t, J_t)  # (2, 2, grid): vectorised over the grid
     vals = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    roots = []
-    for a, b, fa, fb in zip(grid[:-1], grid[1:], vals[:-1], vals[1:], strict=False):
-        if fa == 0.0 or fa * fb < 0.0:
-            roots.append(brentq(_det, a, b, args=(length, rho, M_t, J_t), xtol=1e-14))
-        if len(roots) == n_modes:
-            break
+    # The first n_modes brackets (a zero or a sign change), found at once on the grid.
+    brackets = np.flatnonzero((vals[:-1] == 0.0) | (vals[:-1] * vals[1:] < 0.0))[:n_modes]
+    roots = [brentq(_det, grid[i], grid[i + 1], args=(length, rho, M_t, J_t), xtol=1e-14)
+             for i in brackets]
     if len(roots) < n_modes:
         raise RuntimeError(f"found only {len(roots)} of {n_modes} clamped-mass roots")
     bl = np.array(roots)
     beta = bl / length
     omega = beta**2 * np.sqrt(EI / rho)
 
-    xg, wg = np.polynomial.legendre.leggauss(n_gauss)
+    xg, wg = _gauss(n_gauss)
     x = 0.5 * length * (xg + 1.0)
     w = 0.5 * length * wg
 
@@ -151,6 +174,8 @@ def clamped_mass_modes(
         scale = np.sign(vals_l[0]) / np.sqrt(mass)
         shapes[:, :, j] = scale * vals_x[:3]
         tip[:, j] = scale * vals_l[:2]
+    for arr in (beta, omega, x, w, shapes, tip):
+        arr.flags.writeable = False
     return ModeSet(
         beta=beta,
         omega=omega,
