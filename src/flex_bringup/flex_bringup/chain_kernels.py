@@ -340,7 +340,7 @@ def _outputs(p, x, k, EN, TIPS):
 def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_max, du,
                  env, delay, noise, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
                  p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, X, UA, R,
-                 EN, TIPS):
+                 EN, TIPS, probe_every, PW, PV, PN):
     """A whole lockstep run (the rules of ``PlantLoop`` in lockstep, ``run_offline``'s order).
 
     Parameters
@@ -374,6 +374,11 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
         Out: energy T + V [J] of each state.
     TIPS : ndarray (n_steps + 1, 4)
         Out: end-effector position [m] (2) and link tip deflections v_i(l) [m] (2).
+    probe_every : int
+        Every that many periods (0: never) the slow network's weights after its step are
+        copied into ``PW[k // probe_every]``, ``PV[...]`` (shapes (rows, *W.shape),
+        (rows, *V.shape)); ``PN[0]`` counts the copies. The slow step has run when the
+        chain answered or failed after it (tracking envelope, fast, sum).
 
     Returns
     -------
@@ -406,6 +411,12 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
         code = chain_period(k, k * dt, dt, meas, traj, slow_i, slow_f, W, V, V0, prev, p_slow,
                             fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
                             Gam, limits, R[k])
+        if probe_every > 0 and k % probe_every == 0 and (
+                code == OK or code == F_TRACKING or code == F_FAST or code == F_SUM):
+            r = k // probe_every
+            PW[r] = W
+            PV[r] = V
+            PN[0] = r + 1
         if code != OK:
             return k + 1, k, END_CHAIN, code
         if k >= n_steps:

@@ -486,12 +486,18 @@ def compilable(stack, measure=None) -> str:
 
 
 def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None,
-                 delay_periods: int = 0):
+                 delay_periods: int = 0, probe_every: int = 0):
     """The offline closed loop of ``stack``, compiled end to end (see
     :func:`flex_bringup.closed_loop.run_offline` for the parameters and the result).
 
     ``measure`` must provide ``noise(rows, nx) -> ndarray`` (the additive noise of each
     period's measurement, as the study's noise model does).
+
+    ``probe_every`` > 0 also keeps the slow network's weights after its step every that
+    many periods, in ``meta['probe']``: ``steps`` (k, int array), ``W``, ``V`` (one
+    matrix per step), ``seen`` (the measured state the chain answered at each step, nx)
+    and ``reference`` (pos, vel, acc of each step, (rows, 6)); the study's network probe
+    (:func:`flex_bringup.study.runs.probe_rows`) measures them afterwards.
 
     Raises
     ------
@@ -534,11 +540,24 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
     EN = np.full(rows, np.nan)
     TIPS = np.full((rows, 4), np.nan)
     plant_limit = math.inf if sim.torque_limit is None else float(sim.torque_limit)
+    every = max(0, int(probe_every))
+    n_probe = n // every + 1 if every else 0
+    PW = np.zeros((n_probe, *arrays.W.shape))
+    PV = np.zeros((n_probe, *arrays.V.shape))
+    PN = np.zeros(1, dtype=np.int64)
     wall0 = time.perf_counter()
     n_rows, answered, end, code = K.offline_loop(
         n, float(dt), loop_dt, sim.arm.p, int(sim.substeps), plant_limit,
         float(p.torque_max), float(p.torque_rate_max) * loop_dt, env_arr,
-        int(delay_periods), noise, *arrays.args(), X, UA, R, EN, TIPS)
+        int(delay_periods), noise, *arrays.args(), X, UA, R, EN, TIPS, every, PW, PV, PN)
+    probe = None
+    if every:
+        steps = np.arange(int(PN[0])) * every
+        seen = X[np.maximum(steps - int(delay_periods), 0)]
+        if noise.shape[0]:
+            seen = seen + noise[np.maximum(steps - int(delay_periods), 0)]
+        probe = dict(steps=steps, W=PW[:PN[0]].copy(), V=PV[:PN[0]].copy(), seen=seen,
+                     reference=R[steps, 0:6].copy())
     last = R[answered - 1] if answered else None
     outcome, cause = "finished", ""
     if end == layout.END_CHAIN:
@@ -580,4 +599,5 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
         modes=model.m, outcome=outcome, cause=cause, t_event_s=(n_rows - 1) * loop_dt,
         meta={"source": "offline", "controller": stack.controller, "gains": stack.gains,
               "feedback": stack.feedback, "wall_s": wall, "engine": "compiled",
-              "rtf": (n_rows * dt / wall) if wall > 0 else math.nan})
+              "rtf": (n_rows * dt / wall) if wall > 0 else math.nan}
+        | ({"probe": probe} if probe is not None else {}))

@@ -104,6 +104,38 @@ def test_repeated_trials_and_mismatch():
     both(lambda: make_stack(BASELINE, params=mc_draw(5), design_params=ArmParams()), 1.0)
 
 
+@pytest.mark.parametrize("name,delay", [("mech_base", 0), ("residual", 0), ("rotor", 2),
+                                        ("sclc", 0)])
+def test_the_network_probe_of_the_compiled_loop_is_the_wrappers(name, delay):
+    """The study's network probe measured afterwards from the weights the compiled loop
+    kept (``probe_every``) gives the rows the Python :class:`_Probe` wrapper gives in the
+    reference loop: same steps, same weights, same state and reference seen."""
+    from flex_bringup.study.configs import _by_name
+    from flex_bringup.study.runs import _Probe, probe_rows
+
+    cfg = _by_name()[name]
+
+    def make():
+        return make_stack(cfg, seed=0 if cfg.seeded else None,
+                          trajectory=RepeatedTrajectory(1, 2.5, 0.3))
+
+    got_stack = make()
+    got = compiled_chain.run_compiled(got_stack, 5.6, cfg.dt, delay_periods=delay,
+                                      probe_every=20)
+    rows = probe_rows(got, got_stack.slow, got_stack.feedback, cfg.dt)
+    want_stack = make()
+    want_stack.slow = _Probe(want_stack.slow, 20)
+    want = run_offline(want_stack, 5.6, cfg.dt, engine="reference", delay_periods=delay)
+    assert got.outcome == want.outcome == "finished"
+    assert len(rows) == len(want_stack.slow.rows) == 5600 // 20 + 1
+    np.testing.assert_allclose(np.array(rows), np.array(want_stack.slow.rows), rtol=1e-12,
+                               atol=0.0, equal_nan=True)
+    if name == "sclc":
+        assert np.isnan(np.array(rows)[:, 1:]).all()
+    else:  # the network learned: the probe saw its weights move
+        assert np.array(rows)[-1, 1] > 0 and np.array(rows)[-1, 2] > 0
+
+
 def test_saturation_scenario():
     p = dataclasses.replace(ArmParams(), torque_max=0.15)
     got = both(lambda: make_stack(BY_NAME["tuned"], seed=0, params=p,

@@ -86,7 +86,11 @@ class _Probe:
     """The slow controller with a probe: every ``every`` steps the network's ‖Ŵ‖_F,
     ‖V̂ − V̂(0)‖_F, the spread max − min of its hidden units at the input it saw, and the
     velocity gain it adds to the loop, max |∂f̂_i/∂ė_j| [N m s/rad] (0 for the residual set,
-    whose input holds no error). Everything else is the wrapped controller's."""
+    whose input holds no error). Everything else is the wrapped controller's.
+
+    The reference the compiled probe (:func:`probe_rows`) is held to: a run through the
+    Python loop with this wrapper gives the same rows.
+    """
 
     def __init__(self, slow, every: int):
         self._slow, self.every = slow, max(1, int(every))
@@ -102,28 +106,53 @@ class _Probe:
     def step(self, state, reference, dt):
         u = self._slow.step(state, reference, dt)
         if self.k % self.every == 0:
-            self.rows.append((self.k * dt, *self._measure(state, reference)))
+            c = self._slow
+            W, V = (c._W, c._V) if hasattr(c, "_W") else (None, None)
+            self.rows.append((self.k * dt, *_probe_measure(
+                c, W, V, c.w_norm if W is not None else math.nan, state.theta,
+                state.theta_dot, reference.pos, reference.vel, reference.acc)))
         self.k += 1
         return u
 
-    def _measure(self, state, ref):
-        from flex_slow_nn.core import NNController, nn_input
-        from flex_slow_nn.residual import ResidualNNController, residual_input
 
-        c = self._slow
-        if isinstance(c, ResidualNNController):
-            x = residual_input(ref.vel, ref.acc)
-            return c.w_norm, c.v_change, c.hidden_spread(x), 0.0
-        if isinstance(c, NNController):
-            e, e_dot = ref.pos - state.theta, ref.vel - state.theta_dot
-            pos = ref.pos if c.gains.inputs == "paper" else 0.0 * ref.pos
-            x = nn_input(e, e_dot, pos, ref.vel, ref.acc)
-            W, V = c.W, c.V
-            s = 1.0 / (1.0 + np.exp(-(V.T @ x)))
-            jac = W[1:].T @ ((s * (1.0 - s))[:, None] * V.T)  # ∂f̂/∂x, (2, 11)
-            return (c.w_norm, float(np.linalg.norm(V - c._V0)), float(s.max() - s.min()),
-                    float(np.abs(jac[:, 3:5]).max()))
-        return math.nan, math.nan, math.nan, math.nan
+def _probe_measure(c, W, V, w_norm, theta, theta_dot, pos, vel, acc):
+    """(‖Ŵ‖_F, ‖V̂ − V̂(0)‖_F, hidden spread, velocity gain) of the slow controller ``c``
+    with weights ``W``, ``V`` at the sensor view (θ, θ̇) and reference (pos, vel, acc);
+    NaN for a controller without a network."""
+    from flex_slow_nn.core import NNController, nn_input
+    from flex_slow_nn.residual import ResidualNNController, residual_input
+
+    if isinstance(c, ResidualNNController):
+        x = residual_input(vel, acc)
+        s = np.tanh(V.T @ x)
+        return w_norm, float(np.linalg.norm(V - c._V0)), float(s.max() - s.min()), 0.0
+    if isinstance(c, NNController):
+        e, e_dot = pos - theta, vel - theta_dot
+        x = nn_input(e, e_dot, pos if c.gains.inputs == "paper" else 0.0 * pos, vel, acc)
+        s = 1.0 / (1.0 + np.exp(-(V.T @ x)))
+        jac = W[1:].T @ ((s * (1.0 - s))[:, None] * V.T)  # ∂f̂/∂x, (2, 11)
+        return (w_norm, float(np.linalg.norm(V - c._V0)), float(s.max() - s.min()),
+                float(np.abs(jac[:, 3:5]).max()))
+    return math.nan, math.nan, math.nan, math.nan
+
+
+def probe_rows(samples, slow, feedback: str, dt: float) -> list[tuple]:
+    """The rows of :class:`_Probe` from a compiled run with ``probe_every``
+    (``samples.meta['probe']``, :func:`flex_bringup.compiled_chain.run_compiled`): the same
+    measures of the weights the loop kept, at the state and reference it answered."""
+    from flex_plant_sim.types import state_slices
+
+    pr = samples.meta["probe"]
+    sl = state_slices(samples.modes)
+    ang, rate = (("theta", "theta_dot") if feedback == "link" else ("alpha", "alpha_dot"))
+    rows = []
+    for i, k in enumerate(pr["steps"]):
+        x, r = pr["seen"][i], pr["reference"][i]
+        w_norm = float(samples.w_norm[k]) if k < len(samples.w_norm) else math.nan
+        rows.append((int(k) * dt, *_probe_measure(
+            slow, pr["W"][i], pr["V"][i], w_norm, x[sl[ang]], x[sl[rate]], r[0:2], r[2:4],
+            r[4:6])))
+    return rows
 
 
 def _downsample(samples, every: int, fields):
@@ -151,6 +180,7 @@ def run_case(job: dict) -> dict:
     gain)), ``segment`` (decay segment [s]).
     """
     from ..closed_loop import run_offline
+    from ..compiled_chain import compilable, run_compiled
 
     t0 = time.perf_counter()
     res = dict(job=_job_key(job), error=None, metrics=None, wall_s=math.nan)
@@ -172,18 +202,26 @@ def run_case(job: dict) -> dict:
         stack = make_stack(config, job.get("seed"), params, design, late,
                            stop_on_saturation=job.get("stop_on_saturation", True),
                            slow_options=job.get("slow_options"))
-        if job.get("probe"):
-            stack.slow = _Probe(stack.slow, job["probe"])
         measure = (_noise_measure(job["noise"], params.modes) if job.get("noise") else None)
-        samples = run_offline(stack, job["duration"], config.dt, measure=measure,
-                              delay_periods=cmd or int(job.get("delay_periods", 0)))
+        delay = cmd or int(job.get("delay_periods", 0))
+        probe = int(job.get("probe") or 0)
+        if probe and not compilable(stack, measure):  # the network probed in the loop
+            samples = run_compiled(stack, job["duration"], config.dt, measure=measure,
+                                   delay_periods=delay, probe_every=probe)
+            res["probe"] = [list(r) for r in probe_rows(samples, stack.slow, stack.feedback,
+                                                        config.dt)]
+        else:
+            if probe:  # no compiler: the reference loop with the wrapper
+                stack.slow = _Probe(stack.slow, probe)
+            samples = run_offline(stack, job["duration"], config.dt, measure=measure,
+                                  delay_periods=delay)
+            if probe:
+                res["probe"] = [list(r) for r in stack.slow.rows]
         if cmd:  # the error of the arm against the reference of its own time
             ref = QuinticReference()
             rows = [ref.sample(t) for t in np.asarray(samples.t)]
             samples = dataclasses.replace(samples, theta_d=np.array([r.pos for r in rows]),
                                           theta_d_dot=np.array([r.vel for r in rows]))
-        if job.get("probe"):
-            res["probe"] = [list(r) for r in stack.slow.rows]
         t_d = traj.t_move if traj is not None else T_D
         res["metrics"] = metrics(samples, t_d, segment=job.get("segment", 2.0),
                                  params=design, limits=params)
