@@ -115,12 +115,14 @@ stands for NaN / not defined. Top-level keys:
     ``baseline_u_rms_Nm`` and ``{controller}_e_rms_at_baseline_effort_rad``,
     ``{controller}_residual_at_baseline_effort_m`` (interpolated at SCLC's nominal effort).
 ``monte_carlo`` : object
-    ``n_draws``, ``ranges``, ``draws`` (the plants), ``diverged`` ({controller: count}),
+    ``n_draws``, ``ranges``, ``draws`` (the plants), ``draws_by`` ({controller: the draws
+    it ran: n_draws, or fewer for an ablation}), ``diverged`` ({controller: count}),
     ``metrics`` ({controller: {metric: {``values`` per draw, ``quartiles`` [min, q1,
     median, q3, max]}}}), ``paired_by`` ({configuration: {metric: ...}} against SCLC),
     ``paired`` (that of 'tuned': {metric: ``n``, ``snhc_better_fraction``,
     ``median_ratio``}), ``convergence`` (``n``: numbers of draws on a 1-2-5 grid up to
-    ``n_draws``; ``median``: {controller: {metric: the median over the first n draws}}).
+    ``n_draws``; ``median``: {controller: {metric: the median over the first n draws, None
+    beyond its draws}}).
 ``scenarios`` : {scenario: {controller: row}}
     'nominal', 'torque_limit', 'sensor_noise', 'delay_1' (:data:`SCENARIOS`): ``outcome``,
     ``cause``, ``t_event_s`` and main metrics.

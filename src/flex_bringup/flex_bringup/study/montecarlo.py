@@ -62,6 +62,7 @@ def _mc_section(res, P) -> dict:
             vals.setdefault(name, {}).setdefault(key, {})[k] = (
                 m.get(key) if m and not m["diverged"] else None)
     out = dict(n_draws=P["mc_draws"], ranges=MC_RANGES, metrics={}, paired={},
+               draws_by={n: len(v) for n, v in outcomes.items()},
                diverged={n: sum(o != "finished" for o in v) for n, v in outcomes.items()},
                draws=[{k: v for k, v in mc_draw(k).to_dict().items()
                        if k in ("m_p", "I_p", "k_s", "EI", "rotor_viscous", "rotor_coulomb")}
@@ -94,10 +95,13 @@ def _mc_section(res, P) -> dict:
 
 def _convergence(vals: dict, n_draws: int) -> dict:
     """Each median of :data:`MC_METRICS` over the first n draws, n on a 1-2-5 grid up to
-    ``n_draws`` (the convergence plot draws every n)."""
+    ``n_draws`` (the convergence plot draws every n); None for n beyond the draws a
+    configuration ran (an ablation on the first plants only)."""
     ns = sorted({n for n in (5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000) if n < n_draws}
                 | {n_draws})
-    median = {name: {key: _running_median([by[k] for k in sorted(by)], ns)
+    median = {name: {key: [m if n <= len(by) else None  # None past a config's draws
+                           for n, m in zip(ns, _running_median([by[k] for k in sorted(by)],
+                                                               ns), strict=True)]
                      for key, by in d.items()} for name, d in vals.items()}
     return dict(n=ns, median=median)
 

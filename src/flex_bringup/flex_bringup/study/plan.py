@@ -18,8 +18,12 @@ from .sets import SET_DELAYS
 
 def _sizes(quick: bool) -> dict:
     """Run lengths [s], seeds, grids and which configurations each part uses."""
+    # The Monte Carlo runs every plant with mc_configs and the first mc_ablations[name]
+    # plants with each ablation: the residual set without its network is a paired
+    # comparison on the same plants (200 of them, as docs/STUDY.md section 10 ran it).
     sets = dict(sets=tuple(SETS), set_s=6.0, set_delays=SET_DELAYS,
-                mc_configs=("tuned", "sclc", *SETS.values(), "residual_nn_off"))
+                mc_configs=("tuned", "sclc", *SETS.values()),
+                mc_ablations={"residual_nn_off": 200})
     if quick:
         return dict(sets, set_seeds=(0,), set_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
                     mech_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
@@ -121,7 +125,8 @@ def _plan(P: dict, scenarios: dict | None = None) -> list[dict]:
     nominal = ArmParams()
     for k in range(P["mc_draws"]):
         plant = mc_draw(k)
-        for name in P.get("mc_configs", ("tuned", "sclc")):
+        ablations = [n for n, count in (P.get("mc_ablations") or {}).items() if k < count]
+        for name in (*P.get("mc_configs", ("tuned", "sclc")), *ablations):
             jobs.append(_job(cfg[name], P["mc_s"], seed=k, params=plant, design_params=nominal,
                              cost=P["mc_s"] / DT, section="mc", key=(name, k), tag=f"mc{k}"))
     # scenarios

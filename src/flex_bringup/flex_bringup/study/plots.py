@@ -5,6 +5,9 @@ and its figure)."""
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -26,22 +29,51 @@ def _fig(nrows, ncols, height, title):
     return fig, axes
 
 
-def _figures(out_dir: Path, data: dict, claim_runs: dict, sec: dict) -> list[Path]:
-    """Every study figure that its data allows (a failing one is skipped and logged)."""
+_FIGURES = ("_fig_design", "_fig_sensor", "_fig_learning", "_fig_lr", "_fig_trials",
+            "_fig_tradeoff", "_fig_mc", "_fig_mc_convergence", "_fig_decay", "_fig_mechanism",
+            "_fig_mechanism_ablations", "_fig_set_trials")
+_DRAW_ARGS: tuple = ()  # what a forked drawing process reads (inherited, never pickled)
+
+
+def _draw(name: str):
+    """Draw one figure of :data:`_FIGURES` with :data:`_DRAW_ARGS`: (path or None, error)."""
     import matplotlib
 
-    made = []
-    for fn in (_fig_design, _fig_sensor, _fig_learning, _fig_lr, _fig_trials, _fig_tradeoff,
-               _fig_mc, _fig_mc_convergence, _fig_decay, _fig_mechanism,
-               _fig_mechanism_ablations, _fig_set_trials):
+    try:
+        with matplotlib.rc_context(_RC):
+            return globals()[name](*_DRAW_ARGS), None
+    except Exception as exc:  # noqa: BLE001 - a figure must not lose the study
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def _figures(out_dir: Path, data: dict, claim_runs: dict, sec: dict) -> list[Path]:
+    """Every study figure that its data allows (a failing one is skipped and logged).
+
+    The figures are independent: with more than one core and no other thread in this
+    process, they are drawn by forked processes that inherit the data (matplotlib takes
+    1-2 s a figure; 12 figures are about a third of a study's time after its runs).
+    """
+    import threading
+
+    global _DRAW_ARGS
+    _DRAW_ARGS = (out_dir, data, claim_runs, sec)
+    drawn = None
+    workers = min(len(_FIGURES), os.cpu_count() or 1)
+    if workers > 1 and threading.active_count() == 1 and "fork" in mp.get_all_start_methods():
         try:
-            with matplotlib.rc_context(_RC):
-                path = fn(out_dir, data, claim_runs, sec)
-            if path is not None:
-                made.append(path)
-        except Exception as exc:  # noqa: BLE001 - a figure must not lose the study
-            data.setdefault("errors", []).append(dict(job=f"figure {fn.__name__}",
-                                                      error=f"{type(exc).__name__}: {exc}"))
+            with ProcessPoolExecutor(workers, mp_context=mp.get_context("fork")) as pool:
+                drawn = list(pool.map(_draw, _FIGURES))
+        except Exception:  # noqa: BLE001 - a broken pool: draw them here instead
+            drawn = None
+    if drawn is None:
+        drawn = [_draw(name) for name in _FIGURES]
+    _DRAW_ARGS = ()
+    made = []
+    for name, (path, error) in zip(_FIGURES, drawn, strict=True):
+        if error is not None:
+            data.setdefault("errors", []).append(dict(job=f"figure {name}", error=error))
+        elif path is not None:
+            made.append(Path(path))
     return made
 
 

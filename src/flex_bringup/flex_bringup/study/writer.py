@@ -244,7 +244,9 @@ def _markdown(data: dict) -> str:
                          f"{_f(1e3 * r['residual_vibration_m'] if r.get('residual_vibration_m') is not None else None)} |")  # noqa: E501
     mc = data.get("monte_carlo") or {}
     if mc.get("metrics"):
-        L += ["", f"## Monte Carlo ({mc['n_draws']} plants; median [quartiles])", "",
+        fewer = {n: c for n, c in (mc.get("draws_by") or {}).items() if c < mc["n_draws"]}
+        note = "".join(f"; {n} on the first {c}" for n, c in fewer.items())
+        L += ["", f"## Monte Carlo ({mc['n_draws']} plants{note}; median [quartiles])", "",
               "| metric | " + " | ".join(mc["metrics"]) + " | SNHC better |",
               "|---|" + "---|" * (len(mc["metrics"]) + 1)]
         for key in MC_METRICS:
