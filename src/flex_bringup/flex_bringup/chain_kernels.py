@@ -568,10 +568,10 @@ def _commit(head, row, cap):
 
 
 @_jit
-def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_plant,
-                 substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f, W, V, V0,
-                 prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w,
-                 Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats):
+def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catchup_ns,
+                 p_plant, substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f,
+                 W, V, V0, prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L,
+                 x_w, Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats):
     """The chained deployment's loop from state ``k`` (already published) to the end of the
     run, in one call without the GIL.
 
@@ -595,6 +595,12 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_pla
         The chain's and the plant loop's period [s]; ``period_ns`` the same [ns].
     spin_ns : int
         Spin on the clock this long before each deadline instead of sleeping [ns].
+    catchup_ns : int
+        A period that starts late by at most this much runs at once, and so do the next
+        until the loop is back on its schedule (sim time stays locked to the wall clock, as
+        in Gazebo's real-time update); later than that, the schedule restarts from now and
+        the periods in between are lost (``S_MISSED``). A tick more than 1.5 periods after
+        the previous one counts as an overrun (``S_OVERRUNS``) either way.
     p_plant ... du, env
         As :func:`offline_loop`. The torque applied over the period that ended at the
         published state is read from the ring's spare row, ``SUA[cap]``.
@@ -662,13 +668,14 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, p_pla
             while monotonic_ns(ts) < deadline:
                 pass
             t0 = monotonic_ns(ts)
-            if t0 - deadline > period_ns:  # overrun: do not try to catch up
+            late = t0 - deadline
+            if late > catchup_ns:  # too far behind: restart the schedule, periods lost
+                stats[S_MISSED] += late // period_ns
                 deadline = t0
             if last_tick >= 0:
                 interval = t0 - last_tick
                 if interval > 1.5 * period_ns:
                     stats[S_OVERRUNS] += 1.0
-                    stats[S_MISSED] += round(interval / period_ns) - 1
             last_tick = t0
         else:
             t0 = monotonic_ns(ts)

@@ -70,6 +70,12 @@ REALTIME_PUBLISH_RATE = 100.0
 DRAIN_PERIOD_S = 0.001
 #: Spin-wait this long before each deadline instead of sleeping (wake-up precision) [ns].
 SPIN_NS = 150_000
+#: A compiled loop late by up to this many periods runs the late ones back to back until
+#: it is on its schedule again (sim time stays locked to the wall clock, as Gazebo's
+#: real-time update does); later than that it restarts the schedule and the periods in
+#: between are lost (``missed_periods``, real-time factor < 1). The stalls a 2-core
+#: machine gives a loop thread are 1-5 ms (README, "Performance").
+CATCH_UP_PERIODS = 20
 #: Write the chain's controller states back into the node objects every this many periods
 #: (their diagnostics read z_norm, γ, ... from them).
 SYNC_PERIODS = 50
@@ -489,7 +495,8 @@ class _Ring:
         stack.chain.arrays.load()
         self.ended = kernels().chained_loop(
             not loop.lockstep, int(steps), int(loop.k), x, float(stack.chain.dt), loop_dt,
-            int(loop.period_ns), int(SPIN_NS), sim.arm.p, int(sim.substeps),
+            int(loop.period_ns), int(SPIN_NS), int(CATCH_UP_PERIODS * loop.period_ns),
+            sim.arm.p, int(sim.substeps),
             np.inf if limit is None else float(limit), float(loop.cfg.torque_max),
             float(loop.cfg.torque_rate_max) * loop_dt, env_arr, *stack.chain.arrays.args(),
             self.SX, self.SUA, self.SR, self.ST, self.head, self.tail, self.ctrl, self.stats)

@@ -11,6 +11,7 @@ from pathlib import Path
 from flex_msgs_util.names import DEFAULT_GAINS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
 
 from .cli_common import EXIT, UserError, add_common, note, subparser
+from .config import realtime_defaults
 from .foxglove_options import add_foxglove_options, checked
 
 __all__ = ["add_commands", "duration_arg", "prepare_run_dir", "rate_arg", "run_summary"]
@@ -48,6 +49,29 @@ def rate_arg(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"expected a control rate in [{lo:g}, {hi:g}] Hz (the control period is 1/HZ), "
             f"got {text!r}")
+    return value
+
+
+def rt_priority_arg(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority 0..99 (0 = normal scheduling)."""
+    import argparse
+
+    if not (text.strip().isdigit() and 0 <= int(text) <= 99):
+        raise argparse.ArgumentTypeError(
+            f"expected a SCHED_FIFO priority 0..99 (0 = normal scheduling), got {text!r}")
+    return int(text)
+
+
+def cpu_arg(text: str) -> int:
+    """argparse type: a CPU number, or -1 for any CPU."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = -2
+    if value < -1:
+        raise argparse.ArgumentTypeError(f"expected a CPU number or -1 (any), got {text!r}")
     return value
 
 
@@ -184,6 +208,8 @@ def cmd_run(a) -> int:
               "deployment": a.deployment, "duration_s": a.duration,
               "params_file": a.params or "", "plant_params_file": a.plant_params or "",
               "executor": a.executor, "rate_hz": a.rate}
+    config["rt_priority"], config["cpu"] = realtime_defaults(a.mode, a.deployment,
+                                                             a.rt_priority, a.cpu)
     note(a, f"flexarm run: {run_dir}")
     if foxglove is not None:
         note(a, f"flexarm run: Foxglove bridge on ws://{foxglove[1]}:{foxglove[0]} (open "
@@ -250,10 +276,14 @@ def add_commands(sub) -> None:
                    help="wall-clock limit of the run (default 120 s + 50 s per sim second)")
     p.add_argument("--executor", choices=EXECUTORS, default="events",
                    help="rclpy executor of the nodes")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="SCHED_FIFO priority of the control loop (0 = normal)")
-    p.add_argument("--cpu", type=int, default=-1, metavar="K",
-                   help="pin the control loop to CPU K (-1 = any)")
+    p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
+                   help="SCHED_FIFO priority 0..99 of the control loop (0 = normal; "
+                        "default: 50 for --deployment chained --mode realtime, as "
+                        "ros2_control_node's thread, else 0; refused without CAP_SYS_NICE: "
+                        "a warning in the log)")
+    p.add_argument("--cpu", type=cpu_arg, default=None, metavar="K",
+                   help="pin the control loop to CPU K (-1 = any; default: the last CPU "
+                        "when the loop gets a SCHED_FIFO priority by default, else any)")
     add_foxglove_options(p, "every topic of the run, live,")
     add_common(p)
     p.set_defaults(func=cmd_run)

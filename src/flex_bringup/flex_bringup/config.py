@@ -25,8 +25,8 @@ from flex_msgs_util.names import (
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
 __all__ = ["check_arm_files", "documented_classes", "interfaces_md", "node_classes",
-           "parameter_tables", "run_overrides", "stack_yaml", "topic_table",
-           "write_params_file"]
+           "parameter_tables", "realtime_defaults", "run_overrides", "stack_yaml",
+           "topic_table", "write_params_file"]
 
 
 def node_classes() -> dict:
@@ -56,7 +56,8 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
                   control_period: float = 0.001, executor: str = "events",
                   recorder: str = "", bag: str = "", slow: str = "", fast: str = "",
                   feedback: str = "link", deployment: str = "separate",
-                  summary_file: str = "", rt_priority: int = 0, cpu: int = -1,
+                  summary_file: str = "", rt_priority: int | None = None,
+                  cpu: int | None = None,
                   foxglove_port: int = -1, foxglove_host: str = "127.0.0.1",
                   plant_params_file: str = "", extra: dict | None = None) -> dict:
     """The parameters of every node for one run: node name -> {parameter: value}.
@@ -85,10 +86,10 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     deployment : {'separate', 'composed', 'chained'}
     summary_file : str
         Where the plant writes its run statistics as JSON ('' = nowhere).
-    rt_priority, cpu : int
+    rt_priority, cpu : int or None
         SCHED_FIFO priority and CPU of every node that answers the loop (none runs at a
         lower priority than the loop); the recorder, which answers nothing, gets the next
-        CPU when there is more than one.
+        CPU when there is more than one. None (default): :func:`realtime_defaults`.
     foxglove_port, foxglove_host : int, str
         The Foxglove bridge's port and address (``foxglove_bridge`` section; port -1 = no
         bridge in this run).
@@ -119,6 +120,7 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         "fast_controller": {**common, **arm, "controller": fast or fast_kind, "gains": gains},
         "torque_summer": dict(common),
     }
+    rt_priority, cpu = realtime_defaults(mode, deployment, rt_priority, cpu)
     if rt_priority or cpu >= 0:
         for node in ("plant", "trajectory", "slow_controller", "fast_controller",
                      "torque_summer"):
@@ -138,6 +140,42 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     for node, values in (extra or {}).items():
         out.setdefault(node, {}).update(values)
     return out
+
+
+#: SCHED_FIFO priority the chained real-time loop asks for by default: that of
+#: ros2_control_node's control thread (its ``thread_priority`` parameter).
+REALTIME_PRIORITY = 50
+
+
+def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None,
+                      cpu: int | None = None) -> tuple[int, int]:
+    """The control loop's SCHED_FIFO priority and CPU: as given, or for None the default.
+
+    The chained deployment in real time is one control loop, as ros2_control's
+    controller manager, and gets its defaults: SCHED_FIFO priority
+    :data:`REALTIME_PRIORITY`, and the last CPU when there is more than one (the
+    executor, DDS and recorder threads keep the others; on 2 cores a normal-priority loop
+    loses 1-3 % of its periods to them, measured in the README's "Performance"). Every
+    other run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE)
+    are logged as a warning and the run goes on with normal scheduling.
+
+    Raises
+    ------
+    ValueError
+        A priority outside 0..99 or a CPU below -1, naming the option.
+    """
+    loop = mode == "realtime" and deployment == "chained"
+    if rt_priority is None:
+        rt_priority = REALTIME_PRIORITY if loop else 0
+    if not 0 <= int(rt_priority) <= 99:
+        raise ValueError(f"rt_priority: expected 0..99 (0 = normal scheduling), got "
+                         f"{rt_priority!r}")
+    if cpu is None:
+        ncpu = os.cpu_count() or 1
+        cpu = ncpu - 1 if loop and rt_priority and ncpu > 1 else -1
+    if int(cpu) < -1:
+        raise ValueError(f"cpu: expected a CPU number or -1 (any), got {cpu!r}")
+    return int(rt_priority), int(cpu)
 
 
 def check_arm_files(params_file: str = "", plant_params_file: str = "") -> None:
@@ -224,6 +262,11 @@ def interfaces_md() -> str:
             + parameter_tables())
 
 
+def _auto_int(text: str) -> int | None:
+    """An integer option that also takes 'auto' (None: :func:`realtime_defaults`)."""
+    return None if text == "auto" else int(text)
+
+
 def main(argv=None) -> int:
     """``python -m flex_bringup.config``: write a run's params file, or the generated docs."""
     ap = argparse.ArgumentParser(prog="python -m flex_bringup.config", description=__doc__)
@@ -239,8 +282,8 @@ def main(argv=None) -> int:
     ap.add_argument("--recorder", default="")
     ap.add_argument("--bag", default="")
     ap.add_argument("--summary-file", default="", help="the plant's statistics (JSON)")
-    ap.add_argument("--rt-priority", type=int, default=0)
-    ap.add_argument("--cpu", type=int, default=-1)
+    ap.add_argument("--rt-priority", type=_auto_int, default=None, help="'auto' = default")
+    ap.add_argument("--cpu", type=_auto_int, default=None, help="'auto' = default")
     ap.add_argument("--foxglove-port", type=int, default=-1, help="-1 = no bridge")
     ap.add_argument("--foxglove-host", default="127.0.0.1")
     ap.add_argument("--out", default="-", help="file to write ('-' = stdout)")

@@ -129,7 +129,8 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
                    duration: float = 6.0, params_file=None, out_dir=None, *,
                    deployment: str = "separate", control_period: float | None = None,
                    timeout: float | None = None, executor: str | None = None,
-                   rt_priority: int = 0, cpu: int = -1, domain: int | None = None,
+                   rt_priority: int | None = None, cpu: int | None = None,
+                   domain: int | None = None,
                    progress: bool = True, record: bool = True, stop_event=None,
                    foxglove: int | None = None, foxglove_host: str | None = None,
                    plant_params_file=None) -> Path:
@@ -158,6 +159,10 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
     stop_event : threading.Event, optional
         Set it to stop the run as a signal would; with it, no signal handlers are installed
         (for a run started from a thread).
+    rt_priority, cpu : int, optional
+        The control loop's SCHED_FIFO priority (0 = normal) and CPU (-1 = any); None: the
+        defaults of :func:`flex_bringup.config.realtime_defaults` (priority 50 on the last
+        CPU for the chained deployment in realtime, normal scheduling otherwise).
     foxglove : int, optional
         Start the Foxglove bridge beside the nodes on this port (0 = any free port; None =
         no bridge); ``foxglove_host`` its address (default 127.0.0.1).
@@ -195,9 +200,9 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
         cmd += ["--timeout", repr(float(timeout))]
     if executor:
         cmd += ["--executor", executor]
-    if rt_priority:
+    if rt_priority is not None:  # None: the script's auto (config.realtime_defaults)
         cmd += ["--rt-priority", str(int(rt_priority))]
-    if cpu is not None and cpu >= 0:
+    if cpu is not None:
         cmd += ["--cpu", str(int(cpu))]
     if not record:
         cmd += ["--no-record"]

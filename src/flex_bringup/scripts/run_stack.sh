@@ -6,8 +6,13 @@
 #                [--deployment separate|composed|chained] [--duration S] [--params FILE]
 #                [--plant-params FILE]
 #                [--out DIR] [--rate HZ | --control-period S] [--timeout S]
-#                [--executor single|events] [--rt-priority N] [--cpu K] [--no-record]
-#                [--foxglove PORT [--foxglove-host HOST]]
+#                [--executor single|events] [--rt-priority N|auto] [--cpu K|auto]
+#                [--no-record] [--foxglove PORT [--foxglove-host HOST]]
+#
+# --rt-priority / --cpu (default auto): the control loop's SCHED_FIFO priority and CPU.
+# auto: priority 50 and the last CPU for the chained deployment in realtime (one control
+# loop, as ros2_control_node runs its thread), normal scheduling for every other run;
+# a refused setting (no CAP_SYS_NICE) is a warning in the log and the run goes on.
 #
 # Deployments (the same node classes each time):
 #   separate  one process per node over topics (recorder, trajectory, slow_controller,
@@ -67,7 +72,7 @@ ROOT="$(find_root)"
 
 controller=snhc; gains=residual; mode=lockstep; deployment=separate; duration=6.0
 params=""; plant_params=""; out=""; control_period=""; rate=""; run_timeout=""
-executor=events; rt_priority=0; cpu=-1; record=1; foxglove_port=""; foxglove_host=127.0.0.1
+executor=events; rt_priority=auto; cpu=auto; record=1; foxglove_port=""; foxglove_host=127.0.0.1
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --controller) controller="${2:?--controller needs a value}"; shift 2 ;;
@@ -111,9 +116,10 @@ if [[ -n "$rate" ]]; then  # the control rate [Hz]: control_period = 1/rate
 fi
 control_period="${control_period:-0.001}"
 is_number "$control_period" || die "--control-period: expected seconds, got '$control_period'"
-[[ "$rt_priority" =~ ^[0-9]+$ && "$rt_priority" -le 99 ]] \
-    || die "--rt-priority: expected 0..99, got '$rt_priority'"
-[[ "$cpu" =~ ^-?[0-9]+$ ]] || die "--cpu: expected a CPU number (or -1), got '$cpu'"
+[[ "$rt_priority" == auto || ( "$rt_priority" =~ ^[0-9]+$ && "$rt_priority" -le 99 ) ]] \
+    || die "--rt-priority: expected 0..99 or auto, got '$rt_priority'"
+[[ "$cpu" == auto || "$cpu" =~ ^-?[0-9]+$ ]] \
+    || die "--cpu: expected a CPU number, -1 (any) or auto, got '$cpu'"
 if [[ -z "$run_timeout" ]]; then
     run_timeout="$(awk -v d="$duration" 'BEGIN { printf "%d", 120 + 50 * d }')"
 fi

@@ -308,7 +308,8 @@ def test_a_new_process_loads_the_compiled_loop_from_the_cache():
 
 
 # ---------------------------------------------------------------------------- the chained loop
-def _chained_kernel_args(stack, cap, realtime, n_steps, period_ns=1_000_000):
+def _chained_kernel_args(stack, cap, realtime, n_steps, period_ns=1_000_000,
+                         catchup_ns=20_000_000):
     from flex_bringup import chain_kernels_layout as L
 
     env = stack.envelope
@@ -323,7 +324,8 @@ def _chained_kernel_args(stack, cap, realtime, n_steps, period_ns=1_000_000):
                 ctrl=np.zeros(1, dtype=np.int64), stats=np.zeros(L.S_SIZE))
     p = stack.params
     x = stack.sim.x.copy()
-    args = (realtime, n_steps, 0, x, 1e-3, 1e-3, period_ns, 150_000, stack.sim.arm.p, 4,
+    args = (realtime, n_steps, 0, x, 1e-3, 1e-3, period_ns, 150_000, catchup_ns,
+            stack.sim.arm.p, 4,
             np.inf, p.torque_max, p.torque_rate_max * 1e-3, env_arr, *arrays.args(),
             ring["SX"], ring["SUA"], ring["SR"], ring["ST"], ring["head"], ring["tail"],
             ring["ctrl"], ring["stats"])
@@ -397,6 +399,26 @@ def test_the_chained_loop_kernel_in_realtime_keeps_time_and_never_waits():
     threading.Timer(0.2, lambda: ring["ctrl"].__setitem__(0, 1)).start()
     end, code, k = compiled_chain.kernels().chained_loop(*args)
     assert end == L.END_STOPPED and 100 < k < 400
+
+
+def test_a_late_chained_loop_catches_up_within_its_bound_and_counts_what_it_lost():
+    """A 2 µs period the loop cannot keep (each period's work takes ~20-40 µs): with a
+    catch-up bound longer than the whole lag it runs every period back to back and loses
+    none; with a 0.1 ms bound it restarts its schedule again and again, and counts the
+    periods it skipped. Every late tick is an overrun either way."""
+    from flex_bringup import chain_kernels_layout as L
+
+    lost = {}
+    for bound in (10**15, 100_000):
+        stack = build_stack("sclc", "tuned")
+        args, ring, _ = _chained_kernel_args(stack, 4096, True, 400, period_ns=2_000,
+                                             catchup_ns=bound)
+        end, code, k = compiled_chain.kernels().chained_loop(*args)
+        assert (end, code, k) == (L.END_FINISHED, 0, 400)
+        assert ring["stats"][L.S_STEPS] == 400 and ring["stats"][L.S_OVERRUNS] > 300
+        lost[bound] = ring["stats"][L.S_MISSED]
+    assert lost[10**15] == 0
+    assert lost[100_000] > 400  # ~20-40 µs behind per 2 µs period: thousands of periods
 
 
 def test_the_kernels_clock_is_time_monotonic_ns():
