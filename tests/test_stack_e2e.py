@@ -177,13 +177,50 @@ def test_in_process_with_recorder_gives_a_sim_time_bag(tmp_path, sclc_short):
                                             "tip", "energy"), n=101)
 
 
+def _can_use_sched_fifo() -> bool:
+    import threading
+
+    ok = []
+
+    def probe():  # a thread of its own: the policy is per thread and ends with it
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+            ok.append(True)
+        except OSError:
+            ok.append(False)
+
+    th = threading.Thread(target=probe)
+    th.start()
+    th.join()
+    return ok[0]
+
+
+def test_the_chained_realtime_default_sends_every_period_under_sched_fifo(tmp_path):
+    """By default the real-time chained loop asks for SCHED_FIFO (ros2_control's thread
+    priority); granted, its control topics go to DDS every period (up to 1 kHz), else at
+    100 Hz. The bag holds every period either way."""
+    fifo = _can_use_sched_fifo()
+    with private_context() as ctx:
+        got = run_chained("sclc", "tuned", duration=0.3, mode="realtime", context=ctx,
+                          record_dir=tmp_path / "bag")
+    assert got.outcome == "finished" and got.meta["records_dropped"] == 0
+    assert got.meta["publish_rate_hz"] == (1000.0 if fifo else 100.0)
+    if fifo:  # every period sent (a late publisher side drops, and counts, what it skips)
+        assert got.meta["published_periods"] + got.meta["publish_dropped"] >= len(got) - 1
+    from flex_msgs_util.bag import BagReader
+
+    counts = {t.name: t.count for t in BagReader(got.meta["bag"]).topics()}
+    assert counts["/joint_states"] == len(got)
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_chained_bag_holds_every_period(tmp_path, mode):
     """The chained loop writes its records into the bag itself: every state and every
-    command, whatever it publishes to DDS (realtime: 100 Hz by default)."""
+    command, whatever it publishes to DDS (realtime under normal scheduling: 100 Hz)."""
     with private_context() as ctx:
         got = run_chained("snhc", "tuned", duration=0.3, mode=mode, context=ctx,
-                          record_dir=tmp_path / "bag")
+                          record_dir=tmp_path / "bag",
+                          extra={"plant": {"rt_priority": 0, "cpu": -1}})
     from flex_msgs_util.bag import BagReader
 
     assert got.outcome == "finished" and got.meta["records_dropped"] == 0

@@ -111,7 +111,7 @@ def test_a_second_terminal_sees_the_running_stack(tmp_path):
         assert proc.wait(timeout=60) == 130
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         rate = hz["published_hz"]
-        # The chained loop sends joint_states at its publish_rate (100 Hz in realtime), one
+        # The chained loop sends joint_states at its publish_rate (1 kHz under SCHED_FIFO), one
         # period in publish_rate / loop rate (the bag gets every period).
         share = plant["chained"]["publish_rate_hz"] * 1e-3  # of the 1 kHz loop
         expected = plant["steps_per_s"] * share

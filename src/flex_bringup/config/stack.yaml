@@ -27,7 +27,7 @@
     monitor_period: 0.01  # sim time between tip, link1_tip and deflection messages [s] (read-only)
     marker_period: 0.03333333333333333  # sim time between arm_markers messages (the deformed arm for RViz/Foxglove) [s] (read-only)
     summary_file: ''  # write the run's statistics here as JSON when it ends ('' = no file) (read-only)
-    publish_rate: 0.0  # chained deployment: rate of the control topics on DDS (0 = every period in lockstep, 100 Hz in realtime; the bag gets every period at any rate) [Hz] (read-only)
+    publish_rate: 0.0  # chained deployment: rate of the control topics on DDS (0 = every period in lockstep; in realtime every period up to 1 kHz when the loop runs under SCHED_FIFO, else 100 Hz; the bag gets every period at any rate) [Hz] (read-only)
     source.torque_cmd: 'torque_summer'  # node allowed to publish torque_cmd ('' = any publisher) (read-only)
 /**/trajectory:
   ros__parameters:

@@ -19,8 +19,9 @@ The records are the single source of two sinks, both on the executor thread:
   with sim-time log times (:meth:`RecorderNode.write_injected`); never dropped. The
   recorder records the rest of the graph (diagnostics) as usual;
 * **DDS**: the control topics at the plant's ``publish_rate`` (as joint_state_broadcaster
-  beside a 1 kHz controller manager; 0 = every period in lockstep and
-  :data:`REALTIME_PUBLISH_RATE` in realtime), the monitoring topics at their own rates. In
+  beside a 1 kHz controller manager; 0 = every period in lockstep and in realtime
+  :data:`REALTIME_PUBLISH_RATE_FIFO` when the loop got SCHED_FIFO, else
+  :data:`REALTIME_PUBLISH_RATE`), the monitoring topics at their own rates. In
   realtime a publisher side more than :data:`REALTIME_BACKLOG` periods behind the loop
   sends nothing for the periods it catches up on (counted as ``publish_dropped``,
   realtime_tools' RealtimePublisher drops rather than blocks); in lockstep nothing is
@@ -52,7 +53,8 @@ from . import chain_kernels_layout as _L
 from .chain import ChainFault, ControlChain
 from .stack import build_nodes, process_main, settle_recorder
 
-__all__ = ["REALTIME_PUBLISH_RATE", "ChainedStack", "main", "run_chained"]
+__all__ = ["REALTIME_PUBLISH_RATE", "REALTIME_PUBLISH_RATE_FIFO", "ChainedStack", "main",
+           "run_chained"]
 
 #: Periods the publisher side may lag behind the loop in lockstep (then the loop waits).
 QUEUE_PERIODS = 2000
@@ -62,10 +64,14 @@ REALTIME_BACKLOG = 100
 #: Records the realtime loop may queue unwritten before it drops them (a writer that
 #: cannot keep up: 60 s at 1 kHz; the summary then says the bag is incomplete).
 RECORDS_MAX = 60_000
-#: Default DDS rate of the control topics in realtime [Hz] (``publish_rate`` 0): the
-#: highest rate measured to leave the 1 kHz loop on time on the 2-core machine (README,
-#: "Performance").
+#: Default DDS rate of the control topics in realtime [Hz] (``publish_rate`` 0) when the
+#: loop thread runs under normal scheduling: the highest rate measured to leave the 1 kHz
+#: loop on time on the 2-core machine (README, "Performance").
 REALTIME_PUBLISH_RATE = 100.0
+#: ... and when it got SCHED_FIFO (the default, :func:`flex_bringup.config.
+#: realtime_defaults`): every period up to 1 kHz (measured: 6 s at 1 kHz, rtf 0.999997,
+#: nothing dropped; the publisher side then has the other core).
+REALTIME_PUBLISH_RATE_FIFO = 1000.0
 #: Period of the publisher side's drain timer [s].
 DRAIN_PERIOD_S = 0.001
 #: Spin-wait this long before each deadline instead of sleeping (wake-up precision) [ns].
@@ -143,12 +149,7 @@ class ChainedStack:
                 lambda stamp, _t: traj.step(stamp), slow.step, fast.step, summer.step,
                 plant.model.m, plant.control_period, plant.period_ns,
                 plant.loop.cfg.envelope)
-        rate = float(plant.p("publish_rate"))
-        if rate <= 0:
-            rate = 0.0 if plant.lockstep else REALTIME_PUBLISH_RATE
-        loop_rate = 1.0 / plant.control_period
-        self.publish_rate = min(rate, loop_rate) if rate else loop_rate
-        self.publish_every = max(1, int(round(loop_rate / self.publish_rate)))
+        self._set_publish_rate(fifo=False)
         # One item per period, in order: (the states published, the answer or None).
         self.periods = collections.deque()
         self.dropped = 0  # periods not published (realtime, behind)
@@ -342,6 +343,19 @@ class ChainedStack:
         loop.on_command(stamp, u, now_ns)  # lockstep: steps and publishes the next state
         self._queue(states, stamp, last)
 
+    def _set_publish_rate(self, fifo: bool) -> None:
+        """The DDS rate of the control topics: the plant's ``publish_rate``, or for 0 every
+        period in lockstep and, in realtime, :data:`REALTIME_PUBLISH_RATE_FIFO` when the loop
+        thread runs under SCHED_FIFO (``fifo``), else :data:`REALTIME_PUBLISH_RATE`."""
+        plant = self.plant
+        rate = float(plant.p("publish_rate"))
+        if rate <= 0:
+            rate = (0.0 if plant.lockstep
+                    else REALTIME_PUBLISH_RATE_FIFO if fifo else REALTIME_PUBLISH_RATE)
+        loop_rate = 1.0 / plant.control_period
+        self.publish_rate = min(rate, loop_rate) if rate else loop_rate
+        self.publish_every = max(1, int(round(loop_rate / self.publish_rate)))
+
     def run_loop(self) -> None:
         """The loop thread: start the plant loop, then one period per deadline (realtime)
         or as fast as publishing allows (lockstep), until the run ends or :meth:`stop`."""
@@ -349,6 +363,8 @@ class ChainedStack:
         loop = plant.loop
         try:
             apply_realtime(plant.p("rt_priority"), plant.p("cpu"), plant.get_logger())
+            if not loop.lockstep:  # before the first period: the drain reads it each time
+                self._set_publish_rate(fifo=_fifo())
             period = plant.period_ns
             while not loop.running and not loop.ended and not self._stop.is_set():
                 # An in-process recorder gets the records directly; it only has to hear
@@ -625,6 +641,16 @@ class _Ring:
             loop.k = int(self.ST[last_row, _L.ST_K])
             loop.counts["steps"] = int(self.stats[_L.S_STEPS])
             loop.counts["overruns"] = int(self.stats[_L.S_OVERRUNS])
+
+
+def _fifo() -> bool:
+    """Whether the calling thread runs under SCHED_FIFO."""
+    import os
+
+    try:
+        return os.sched_getscheduler(0) == os.SCHED_FIFO
+    except (AttributeError, OSError):
+        return False
 
 
 def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,

@@ -96,8 +96,9 @@ PLANT_PARAMS = (
     ParamSpec("summary_file", "", "write the run's statistics here as JSON when it ends "
               "('' = no file)", read_only=True),
     ParamSpec("publish_rate", 0.0, "chained deployment: rate of the control topics on DDS "
-              "(0 = every period in lockstep, 100 Hz in realtime; the bag gets every period "
-              "at any rate)", unit="Hz", lo=0.0, hi=1e6, read_only=True),
+              "(0 = every period in lockstep; in realtime every period up to 1 kHz when the "
+              "loop runs under SCHED_FIFO, else 100 Hz; the bag gets every period at any "
+              "rate)", unit="Hz", lo=0.0, hi=1e6, read_only=True),
     source_param("torque_cmd"),
 )
 
