@@ -59,9 +59,13 @@ def test_the_first_command_runs_twice(tmp_path):
 
 def test_a_second_terminal_sees_the_running_stack(tmp_path):
     run_dir = tmp_path / "run"
+    # Normal scheduling (--rt-priority 0): DDS at a steady 100 Hz that `topic hz` can hold to
+    # the run's own count; under SCHED_FIFO (the default) a publisher side sharing its core
+    # with this test's commands drops part of the 1 kHz (counted).
     proc = subprocess.Popen([*FLEXARM, "run", "--mode", "realtime", "--deployment", "chained",
-                             "--controller", "sclc", "--duration", "600", "--run-dir",
-                             str(run_dir), "--quiet"], env=_env(), stdout=subprocess.PIPE,
+                             "--controller", "sclc", "--duration", "600", "--rt-priority", "0",
+                             "--run-dir", str(run_dir), "--quiet"], env=_env(),
+                            stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         end = time.monotonic() + 240
@@ -111,9 +115,12 @@ def test_a_second_terminal_sees_the_running_stack(tmp_path):
         assert proc.wait(timeout=60) == 130
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         rate = hz["published_hz"]
-        # The chained loop sends joint_states at its publish_rate (1 kHz under SCHED_FIFO), one
-        # period in publish_rate / loop rate (the bag gets every period).
-        share = plant["chained"]["publish_rate_hz"] * 1e-3  # of the 1 kHz loop
+        # The chained loop sends joint_states at its publish_rate (1 kHz under SCHED_FIFO,
+        # else 100 Hz), one period in publish_rate / loop rate, less what a publisher side
+        # that fell behind dropped (counted; the bag gets every period).
+        ch = plant["chained"]
+        sent = ch["published_periods"] / (ch["published_periods"] + ch["publish_dropped"])
+        share = ch["publish_rate_hz"] * 1e-3 * sent  # of the 1 kHz loop
         expected = plant["steps_per_s"] * share
         print(f"hz: published {rate:.1f}/s (received {hz['rate_hz']:.1f}/s, missed "
               f"{hz['missed']} of {hz['published']}) vs {expected:.1f}/s expected: the plant's "
