@@ -36,7 +36,9 @@ def flexarm(*args, timeout=600, **kw):
 
 
 def study_args(out, *more):
-    return ["study", "--quick", "--sizes", json.dumps(TINY), "--out", out, *more]
+    # the numbers only: the figures (about 10 s a study here) are test_study.py's business
+    return ["study", "--quick", "--sizes", json.dumps(TINY), "--no-figures", "--out", out,
+            *more]
 
 
 def numbers(out_dir) -> dict:

@@ -276,7 +276,8 @@ def load_bag(path, params=None):
 
 
 def study(out_dir, *, quick: bool = False, jobs: int | None = None,
-          progress: bool = False, scheduler: str | None = None, cache=True) -> dict:
+          progress: bool = False, scheduler: str | None = None, cache=True,
+          figures: bool = True) -> dict:
     """Run the study of the paper (``flexarm study``) and return ``study.json``'s content.
 
     Parameters
@@ -284,7 +285,7 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     out_dir : path
         Where ``study.json``, ``study.md`` and the figures go (created if missing).
     quick : bool
-        The reduced plan (44 runs), same schema; the full plan has 2138 (a 1000-plant Monte
+        The reduced plan (87 jobs), same schema; the full plan has 3398 (a 1000-plant Monte
         Carlo).
     jobs : int, optional
         Worker processes (default: every core; 1 runs in this process).
@@ -295,6 +296,8 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     cache : bool or path
         The result cache (True: ``out_dir/cache``; False: run everything); a rerun runs only
         what is missing.
+    figures : bool
+        Draw the figures (default; ``flexarm study --no-figures`` is False).
 
     Returns
     -------
@@ -312,4 +315,4 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     from .study import study as run
 
     return run(out_dir, quick=quick, jobs=jobs or os.cpu_count(), progress=progress,
-               scheduler=scheduler, cache=cache)
+               scheduler=scheduler, cache=cache, figures=figures)

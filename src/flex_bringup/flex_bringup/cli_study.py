@@ -51,7 +51,7 @@ def cmd_study(a) -> int:
         note(a, f"study: writing {out} ({'quick' if a.quick else 'full'} plan, on "
                 f"{runner.describe()})")
         data = study.study(out, quick=a.quick, progress=not a.quiet, runner=runner,
-                           sizes=a.sizes)
+                           sizes=a.sizes, figures=not a.no_figures)
     if a.json:
         print(json.dumps(data, indent=2, ensure_ascii=False))
     else:
@@ -67,6 +67,10 @@ def add_commands(sub) -> None:
     p.add_argument("--out", default="out/study", metavar="DIR", help="report folder")
     p.add_argument("--quick", action="store_true",
                    help="reduced plan (one seed, fewer runs; a few minutes on 2 cores)")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write study.json and study.md only (about 10 s less; the figures "
+                        "can be drawn later from study_raw.pkl: "
+                        "flex_bringup.study.rebuild_report(DIR))")
     add_runner_options(p, os.cpu_count() or 1)
     # Entries replacing the plan's sizes (a JSON object; for tests: a smaller plan through the
     # very same command).

@@ -211,7 +211,15 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
     assert d["claims"]["paper"]["outcomes"][0]["outcome"] == "diverged"
     assert len(d["claims"]["paper"]["claims"]) == 6
     assert d["conclusions"] and (tmp_path / "study.md").read_text().startswith("# Study")
-    assert all((tmp_path / f).is_file() for f in d["figures"])
+    assert len(d["figures"]) >= 5 and all((tmp_path / f).is_file() for f in d["figures"])
+    # --no-figures: the same report from the same runs, without the figures
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    (bare / "study_raw.pkl").write_bytes((tmp_path / "study_raw.pkl").read_bytes())
+    d2 = S.rebuild_report(bare, progress=False, figures=False)
+    assert d2["figures"] == [] and not list(bare.glob("*.png"))
+    for key in ("claims", "monte_carlo", "sets", "mechanism", "conclusions"):
+        assert json.dumps(d2[key], sort_keys=True) == json.dumps(d[key], sort_keys=True)
 
 
 def test_repeated_trials_carry_the_weights_over(tmp_path):

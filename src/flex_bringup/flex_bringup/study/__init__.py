@@ -219,7 +219,7 @@ __all__ = [
 # (or a test) patches on flex_bringup.study is what the study runs.
 def study(out_dir, quick: bool = False, jobs: int | None = os.cpu_count(),
           progress: bool = True, *, scheduler: str | None = None, cache=True,
-          runner=None, sizes: dict | None = None) -> dict:
+          runner=None, sizes: dict | None = None, figures: bool = True) -> dict:
     """Run the whole study and write ``study.json``, ``study.md`` and the figures.
 
     Parameters
@@ -244,6 +244,10 @@ def study(out_dir, quick: bool = False, jobs: int | None = os.cpu_count(),
         it stays open).
     sizes : dict, optional
         Entries replacing those of the plan's sizes (:func:`_sizes`; for tests).
+    figures : bool
+        Draw the figures (default). Without them study.json and study.md are the same but
+        for their ``figures`` list; ``rebuild_report(out_dir)`` draws them later from
+        study_raw.pkl.
 
     Returns
     -------
@@ -271,4 +275,4 @@ def study(out_dir, quick: bool = False, jobs: int | None = os.cpu_count(),
     with open(out_dir / "study_raw.pkl", "wb") as fh:  # the runs, before any processing
         pickle.dump(dict(quick=quick, jobs=workers, sizes=P, plan=plan, results=results,
                          wall_s=time.perf_counter() - t0), fh)
-    return _report(out_dir, quick, workers, P, plan, results, t0, progress)
+    return _report(out_dir, quick, workers, P, plan, results, t0, progress, figures)

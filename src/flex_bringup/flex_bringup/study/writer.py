@@ -37,18 +37,19 @@ def _log(msg: str, progress: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def rebuild_report(out_dir, progress: bool = True) -> dict:
-    """Redo study.json, study.md and the figures from the runs kept in study_raw.pkl (after
-    a change of the metrics' post-processing or of the report; no run is repeated)."""
+def rebuild_report(out_dir, progress: bool = True, figures: bool = True) -> dict:
+    """Redo study.json, study.md and (unless not ``figures``) the figures from the runs kept
+    in study_raw.pkl (after a change of the metrics' post-processing or of the report, or
+    to draw the figures of a study run with ``figures=False``; no run is repeated)."""
     out_dir = Path(out_dir)
     with open(out_dir / "study_raw.pkl", "rb") as fh:
         raw = pickle.load(fh)  # noqa: S301 - our own file
     t0 = time.perf_counter() - raw.get("wall_s", 0.0)
     return _report(out_dir, raw["quick"], raw["jobs"], raw["sizes"], raw["plan"],
-                   raw["results"], t0, progress)
+                   raw["results"], t0, progress, figures)
 
 
-def _report(out_dir, quick, jobs, P, plan, results, t0, progress) -> dict:
+def _report(out_dir, quick, jobs, P, plan, results, t0, progress, figures=True) -> dict:
     for job, r in zip(plan, results, strict=True):
         r["seed"] = job.get("seed")
     sec: dict = {}
@@ -109,7 +110,7 @@ def _report(out_dir, quick, jobs, P, plan, results, t0, progress) -> dict:
     data["sets"] = (_sets_section(sec, data["claims"], data["monte_carlo"], P, _bounds)
                     if P.get("sets") else {})
     data["conclusions"] = conclusions(data)
-    figs = _figures(out_dir, data, claim_runs, sec)
+    figs = _figures(out_dir, data, claim_runs, sec) if figures else []
     data["figures"] = [str(Path(f).name) for f in figs]
     data["meta"]["wall_s"] = time.perf_counter() - t0
     data = to_jsonable(data)
