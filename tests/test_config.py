@@ -56,8 +56,15 @@ def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypat
     assert realtime_defaults("realtime", "chained", 20, -1) == (20, -1)
     assert realtime_defaults("realtime", "separate", 30, 0) == (30, 0)  # as asked
     # what the nodes get: the loop's priority and CPU in every node that answers it
-    ov = run_overrides("snhc", "tuned", "realtime", 1.0, deployment="chained")
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, deployment="chained",
+                       recorder="recorder", bag="/tmp/b")
     assert ov["plant"]["rt_priority"] == 50 and ov["plant"]["cpu"] == 1
+    # the chained recorder lives in the loop's process: no `cpu` (it would pin them all);
+    # a recorder process of its own gets the next CPU
+    assert "cpu" not in ov["recorder"]
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b",
+                       rt_priority=10, cpu=1)
+    assert ov["recorder"]["cpu"] == 0
     assert "rt_priority" not in run_overrides("snhc", "tuned", "realtime", 1.0)["plant"]
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
     assert realtime_defaults("realtime", "chained") == (50, -1)  # one CPU: nothing to pin

@@ -131,7 +131,9 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         # in the bag are the messages' own sim-time stamps.
         out[recorder] = {"use_sim_time": False, "output": str(bag)}
         ncpu = os.cpu_count() or 1
-        if cpu >= 0 and ncpu > 1:
+        # Its own process only: the chained deployment's recorder shares the loop's process
+        # (and, run in-process, the caller's), where its `cpu` would pin every thread.
+        if cpu >= 0 and ncpu > 1 and deployment != "chained":
             out[recorder]["cpu"] = (int(cpu) + 1) % ncpu
     if foxglove_port >= 0:
         # Like the recorder, on wall time: its timers must run before the first /clock.
