@@ -93,6 +93,30 @@ from flex_trajectory.kernels import sample_program
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
 @_jit
+def _keep_network_step(W, V, Wn, Vn, prev, xin, e_f, ub, f_hat, u_bar, out):
+    """Keep a network step that :func:`chain_period` accepted (the NN and the residual set
+    alike): the new weights into ``W``, ``V``; the input ``xin`` and ``e_f`` as the previous
+    sample in ``prev``; ū, e_f and f̂ into ``u_bar`` and ``out``. Returns ‖Ŵ‖², ‖V̂‖²."""
+    for i in range(W.shape[0]):
+        for j in range(W.shape[1]):
+            W[i, j] = Wn[i, j]
+    for i in range(V.shape[0]):
+        for j in range(V.shape[1]):
+            V[i, j] = Vn[i, j]
+    w2, v2 = sq_norms_kernel(W, V)
+    prev[0] = 1.0
+    for i in range(xin.shape[0]):
+        prev[1 + i] = xin[i]
+    prev[12] = e_f[0]
+    prev[13] = e_f[1]
+    for i in range(2):
+        u_bar[i] = ub[i]
+        out[12 + i] = e_f[i]
+        out[17 + i] = f_hat[i]
+    return w2, v2
+
+
+@_jit
 def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
                  p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, out):
     """Answer the (measured) plant state ``x`` of period ``k`` (time ``t`` [s]).
@@ -190,22 +214,7 @@ def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast
                                               slow_f[2:4], slow_f[6])
         if not (all_finite(Wn.ravel()) and all_finite(Vn.ravel())):
             return F_SLOW_WEIGHTS
-        for i in range(W.shape[0]):
-            for j in range(W.shape[1]):
-                W[i, j] = Wn[i, j]
-        for i in range(V.shape[0]):
-            for j in range(V.shape[1]):
-                V[i, j] = Vn[i, j]
-        w2, v2 = sq_norms_kernel(W, V)
-        prev[0] = 1.0
-        for i in range(11):
-            prev[1 + i] = xin[i]
-        prev[12] = e_f[0]
-        prev[13] = e_f[1]
-        for i in range(2):
-            u_bar[i] = ub[i]
-            out[12 + i] = e_f[i]
-            out[17 + i] = f_hat[i]
+        w2, v2 = _keep_network_step(W, V, Wn, Vn, prev, xin, e_f, ub, f_hat, u_bar, out)
         out[14] = math.sqrt(w2 + v2)
         out[15] = math.sqrt(w2)
         out[16] = math.sqrt(v2)
@@ -241,22 +250,7 @@ def chain_period(k, t, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast
                                                     slow_f[2], slow_f[6])
         if not (all_finite(Wn.ravel()) and all_finite(Vn.ravel()) and all_finite(ub)):
             return F_SLOW_WEIGHTS
-        for i in range(W.shape[0]):
-            for j in range(W.shape[1]):
-                W[i, j] = Wn[i, j]
-        for i in range(V.shape[0]):
-            for j in range(V.shape[1]):
-                V[i, j] = Vn[i, j]
-        w2, v2 = sq_norms_kernel(W, V)
-        prev[0] = 1.0
-        for i in range(4):
-            prev[1 + i] = xin[i]
-        prev[12] = e_f[0]
-        prev[13] = e_f[1]
-        for i in range(2):
-            u_bar[i] = ub[i]
-            out[12 + i] = e_f[i]
-            out[17 + i] = f_hat[i]
+        w2, v2 = _keep_network_step(W, V, Wn, Vn, prev, xin, e_f, ub, f_hat, u_bar, out)
         out[14] = z
         out[15] = math.sqrt(w2)
         out[16] = math.sqrt(v2)

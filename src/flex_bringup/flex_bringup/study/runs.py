@@ -180,7 +180,7 @@ def run_case(job: dict) -> dict:
     gain)), ``segment`` (decay segment [s]).
     """
     from ..closed_loop import run_offline
-    from ..compiled_chain import compilable, run_compiled
+    from ..compiled_chain import NotCompilable, run_compiled
 
     t0 = time.perf_counter()
     res = dict(job=_job_key(job), error=None, metrics=None, wall_s=math.nan)
@@ -205,14 +205,16 @@ def run_case(job: dict) -> dict:
         measure = (_noise_measure(job["noise"], params.modes) if job.get("noise") else None)
         delay = cmd or int(job.get("delay_periods", 0))
         probe = int(job.get("probe") or 0)
-        if probe and not compilable(stack, measure):  # the network probed in the loop
-            samples = run_compiled(stack, job["duration"], config.dt, measure=measure,
-                                   delay_periods=delay, probe_every=probe)
-            res["probe"] = [list(r) for r in probe_rows(samples, stack.slow, stack.feedback,
-                                                        config.dt)]
-        else:
-            if probe:  # no compiler: the reference loop with the wrapper
+        samples = None
+        if probe:  # the network probed in the compiled loop (it says when it cannot)
+            try:
+                samples = run_compiled(stack, job["duration"], config.dt, measure=measure,
+                                       delay_periods=delay, probe_every=probe)
+                res["probe"] = [list(r) for r in probe_rows(samples, stack.slow,
+                                                            stack.feedback, config.dt)]
+            except NotCompilable:  # the reference loop with the wrapper
                 stack.slow = _Probe(stack.slow, probe)
+        if samples is None:
             samples = run_offline(stack, job["duration"], config.dt, measure=measure,
                                   delay_periods=delay)
             if probe:
