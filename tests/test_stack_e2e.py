@@ -169,7 +169,11 @@ def test_in_process_with_recorder_gives_a_sim_time_bag(tmp_path, sclc_short):
     assert reader.complete
     counts = {t.name: t.count for t in reader.topics()}
     assert all(counts.get(t, 0) > 0 for t in STACK_TOPICS), counts
-    assert counts["/joint_states"] == 101
+    # 101 states; a state resent in lockstep (no answer within 0.5 s on a loaded machine)
+    # is recorded again with its own stamp, so the count guarantees at least 101 messages
+    # and exactly 101 distinct stamps (bag_to_samples' rows)
+    assert counts["/joint_states"] >= 101
+    assert len(bag_to_samples(got.meta["bag"])) == 101
     info = bag_info(got.meta["bag"])
     assert info["duration_s"] == pytest.approx(0.1, abs=0.011)  # sim time, not wall time
     from_bag = bag_to_samples(got.meta["bag"])
