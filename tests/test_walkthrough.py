@@ -116,15 +116,15 @@ def test_a_second_terminal_sees_the_running_stack(tmp_path):
         plant = json.loads((run_dir / "plant_summary.json").read_text())
         rate = hz["published_hz"]
         # The chained loop sends joint_states at its publish_rate (1 kHz under SCHED_FIFO,
-        # else 100 Hz), one period in publish_rate / loop rate, less what a publisher side
-        # that fell behind dropped (counted; the bag gets every period).
+        # else 100 Hz), less the periods a publisher side that fell behind did not send
+        # (counted; the bag gets every period): published_periods counts what went to DDS.
         ch = plant["chained"]
-        sent = ch["published_periods"] / (ch["published_periods"] + ch["publish_dropped"])
-        share = ch["publish_rate_hz"] * 1e-3 * sent  # of the 1 kHz loop
-        expected = plant["steps_per_s"] * share
+        expected = ch["published_periods"] / plant["wall_s"]
+        assert ch["published_periods"] <= plant["steps"] * ch["publish_rate_hz"] * 1e-3 + 1
         print(f"hz: published {rate:.1f}/s (received {hz['rate_hz']:.1f}/s, missed "
-              f"{hz['missed']} of {hz['published']}) vs {expected:.1f}/s expected: the plant's "
-              f"{plant['steps_per_s']:.1f} steps/s over the whole run, {share:g} of them sent")
+              f"{hz['missed']} of {hz['published']}) vs {expected:.1f}/s expected: "
+              f"{ch['published_periods']} of the plant's {plant['steps']} periods sent in "
+              f"{plant['wall_s']:.1f} s ({ch['publish_dropped']} periods behind, not sent)")
         # On 2 cores the observer slows what it observes: while hz receives, the real-time
         # plant ran at ~300-360 steps/s against a 590-650 average over the run (measured),
         # so the run's average bounds the window's rate only loosely.
