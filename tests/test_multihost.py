@@ -502,10 +502,11 @@ def test_closed_loop_across_the_link(request, tmp_path, record_property, where):
     ros_logs = tmp_path / "ros"
     ros_logs.mkdir()
     if where == "one-host":
-        from flex_bringup.domain import choose_domain
+        from flex_bringup.domain import choose_domain, release_domain
 
         link, ns_a, ns_b = None, None, None
         domain = choose_domain()
+        request.addfinalizer(lambda: release_domain(domain))  # held while the nodes run
         env_a = env_b = node_env(domain, discovery_env("localhost"), ros_logs)
     else:
         link = request.getfixturevalue("link")

@@ -247,6 +247,13 @@ def test_chained_bag_holds_every_period(tmp_path, mode):
 # --------------------------------------------------------------------------- run script
 
 
+def dom_pool():
+    """This worker's pool of domains (flex_msgs_util.testing)."""
+    from flex_bringup.domain import domain_pool
+
+    return domain_pool(os.environ.get("FLEXARM_DOMAINS"))
+
+
 def _env(**kw):
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)  # the run script picks a free domain
@@ -421,6 +428,33 @@ def test_flexarm_run_sigterm_stops_every_node_and_finalises_the_bag(tmp_path):
             proc.kill()
         _kill_group(proc)
         proc.wait()
+
+
+def test_two_runs_started_at_once_never_share_a_domain(tmp_path):
+    """Both probe an empty domain before the other's nodes are up; the domain's lock lets
+    one run and refuses the other with one line (exit 2). Before it, a clean-clone CI run
+    stalled at step 0 while its bag recorded the other run's states."""
+    only = dom_pool()[0]
+    env = _env(FLEXARM_DOMAINS=str(only))
+    procs = [subprocess.Popen(["bash", str(SCRIPT), "--controller", "sclc", "--duration", "0.1",
+                               "--out", str(tmp_path / f"run{i}")], env=env,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    try:
+        errs = [p.communicate(timeout=300)[1] for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    codes = [p.returncode for p in procs]
+    assert sorted(codes) == [0, 2], (codes, [e[-2000:] for e in errs])
+    ran, refused = (0, 1) if codes[0] == 0 else (1, 0)
+    errors = [line for line in errs[refused].splitlines() if "error" in line]
+    assert len(errors) == 1 and str(only) in errors[0] and "another" in errors[0], errors
+    assert f"ROS_DOMAIN_ID={only}" in errs[ran]
+    states = bag_to_samples(tmp_path / f"run{ran}" / "bag")
+    assert states.outcome == "finished" and len(states) == 101
 
 
 def test_run_script_refuses_a_domain_with_another_stack(tmp_path):

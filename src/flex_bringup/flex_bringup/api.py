@@ -203,7 +203,7 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
     import os
 
     from . import runner
-    from .cli_run import prepare_run_dir, run_summary
+    from .cli_run import check_bag_against_plant, prepare_run_dir, run_summary
     from .foxglove_options import DEFAULT_HOST, check_endpoint
     from .samples import bag_to_samples
 
@@ -220,6 +220,7 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         control_period=control_period, timeout=timeout, executor=executor, domain=domain,
         progress=progress, foxglove=foxglove, foxglove_host=foxglove_host)
     samples = bag_to_samples(bag, arm)
+    check_bag_against_plant(samples, folder)
     samples.to_npz(folder / "samples.npz")
     drawn = []
     if figures:

@@ -122,6 +122,45 @@ def _plant_stats(samples) -> dict:
     return out
 
 
+def check_bag_against_plant(samples, run_dir: Path) -> None:
+    """Hold the bag's account of a run to the plant's own (``plant_summary.json``).
+
+    The bag records what a domain carried. If another stack published there (two runs on
+    one domain), it holds states this plant never made, and the other plant's diagnostics:
+    a clean-clone CI run recorded a "finished" run of 813 states whose plant had stalled at
+    step 0. So a bag with more states than the plant's steps + 1, or that says finished
+    while the plant says otherwise, is not this run's record: ``samples`` then takes the
+    plant's outcome (``failed`` if the plant finished) and a cause that says why.
+
+    Parameters
+    ----------
+    samples : Samples
+        Read from the run's bag; ``outcome``/``cause``/``t_event_s`` are updated in place.
+    run_dir : Path
+        The run folder; without a readable ``plant_summary.json`` (a plant that was
+        killed writes none) nothing is checked.
+    """
+    try:
+        plant = json.loads((Path(run_dir) / "plant_summary.json").read_text())
+    except (OSError, ValueError):
+        return
+    if not isinstance(plant, dict):
+        return
+    steps, outcome = plant.get("steps"), plant.get("outcome")
+    extra = isinstance(steps, int) and len(samples) > steps + 1
+    masked = samples.outcome == "finished" and outcome not in (None, "finished")
+    if not (extra or masked):
+        return
+    own = plant.get("cause") or outcome
+    samples.cause = (f"{own}; the bag holds {len(samples)} states and says "
+                     f"{samples.outcome}, the plant made {steps} steps and says {outcome}: "
+                     "another stack published on this run's domain, so the bag is not this "
+                     "run's record")
+    samples.outcome = outcome if outcome in ("diverged", "stalled") else "failed"
+    t_event = plant.get("t_event_s")
+    samples.t_event_s = float(t_event) if isinstance(t_event, int | float) else math.nan
+
+
 def run_summary(samples, config: dict, run_dir: Path, figures: list) -> dict:
     """The ``summary.json`` of a run (schema ``flexarm.run/1``, README)."""
     from .report import metrics, to_jsonable
@@ -227,6 +266,7 @@ def cmd_run(a) -> int:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: stack done in {time.monotonic() - t0:.1f} s; summarising")
     samples = bag_to_samples(bag, plant)  # tips and energy of the arm that was simulated
+    check_bag_against_plant(samples, run_dir)
     samples.to_npz(run_dir / "samples.npz")
     figures = report.plot_figures({a.controller.upper(): samples}, run_dir / "figures")
     env = run_dir / "env.sh"

@@ -13,23 +13,98 @@ anything, the run script asks :func:`choose_domain`:
   set-up gives each pytest worker its own, so a run started by one test never lands on
   the domain of another worker's nodes between two of its probes.
 
-``python -m flex_bringup.domain [--wait S] [--tries N]`` prints the domain id on stdout, or
-one line on stderr and exit code 2.
+A probe alone cannot tell two runs that start at the same moment apart: each sees an empty
+domain before the other's nodes are up (a clean-clone CI run had a stack stall at step 0
+while its bag recorded the other stack's states). So a run also holds a lock on its domain,
+``flexarm-domains/<id>.lock`` in the temporary directory (``FLEXARM_LOCK_DIR`` overrides
+it), an ``flock`` that every process of the run inherits and that the kernel releases when
+the last of them exits, killed or not: :func:`choose_domain` takes only a domain whose lock
+it gets, before it probes. Discovery stays on this machine (``LOCALHOST``), so a
+machine-wide lock covers every run that could see this one.
+
+``python -m flex_bringup.domain [--wait S] [--tries N] [--lock-path]`` prints the domain id
+on stdout (and with ``--lock-path`` its lock file on a second line; the run script locks it
+for the run), or one line on stderr and exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import os
 import random
 import subprocess
 import sys
+import tempfile
+from pathlib import Path
 
 from flex_msgs_util.names import NODES, RECORDER
 
-__all__ = ["STACK_NODE_NAMES", "choose_domain", "domain_pool", "nodes_on_domain"]
+__all__ = ["STACK_NODE_NAMES", "choose_domain", "domain_pool", "held_domains", "held_lock_fd",
+           "hold_domain", "lock_path", "nodes_on_domain", "release_domain"]
 
 STACK_NODE_NAMES = (*NODES, RECORDER)
+
+#: Domain -> file descriptor of the lock this process holds on it.
+_HELD: dict[int, int] = {}
+
+
+def lock_path(domain: int) -> Path:
+    """The lock file of ``domain`` (``$FLEXARM_LOCK_DIR`` or the temporary directory's
+    ``flexarm-domains``)."""
+    base = os.environ.get("FLEXARM_LOCK_DIR") or os.path.join(tempfile.gettempdir(),
+                                                                "flexarm-domains")
+    return Path(base) / f"{int(domain)}.lock"
+
+
+def hold_domain(domain: int) -> bool:
+    """Take the lock on ``domain`` for this process (and the children it passes
+    :func:`held_lock_fd` to); False if another run holds it. Holding it already: True.
+
+    Raises
+    ------
+    OSError
+        The lock directory cannot be created or the lock file opened.
+    """
+    domain = int(domain)
+    if domain in _HELD:
+        return True
+    path = lock_path(domain)
+    if not path.parent.is_dir():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        try:  # shared by every user of the machine, as /tmp itself
+            path.parent.chmod(0o1777)
+        except OSError:
+            pass
+    fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return False
+    except BaseException:
+        os.close(fd)
+        raise
+    _HELD[domain] = fd
+    return True
+
+
+def held_lock_fd(domain: int) -> int | None:
+    """The descriptor of the lock this process holds on ``domain`` (None if it holds none):
+    pass it to a child (``pass_fds``) so the lock lives as long as the child."""
+    return _HELD.get(int(domain))
+
+
+def held_domains() -> frozenset[int]:
+    """The domains whose lock this process holds."""
+    return frozenset(_HELD)
+
+
+def release_domain(domain: int) -> None:
+    """Give up this process's lock on ``domain`` (children that inherited it keep it)."""
+    fd = _HELD.pop(int(domain), None)
+    if fd is not None:
+        os.close(fd)
 
 _PROBE = r"""
 import sys, time
@@ -89,13 +164,14 @@ def domain_pool(spec: str | None) -> list[int]:
 
 
 def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 8) -> int:
-    """The domain for a run (see the module docstring).
+    """The domain for a run (see the module docstring); this process holds its lock
+    (:func:`hold_domain`) on return, until :func:`release_domain` or its exit.
 
     Raises
     ------
     ValueError
-        A requested domain that is not 0..232, or that already holds stack nodes; or no
-        free domain found.
+        A requested domain that is not 0..232, that another run holds the lock of, or that
+        already holds stack nodes; or no free domain found.
     """
     if requested not in (None, ""):
         try:
@@ -105,18 +181,44 @@ def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 
                              f"{requested!r}") from None
         if not 0 <= domain <= 232:
             raise ValueError(f"ROS_DOMAIN_ID: expected 0..232, got {domain}")
-        taken = sorted(set(nodes_on_domain(domain, wait)) & set(STACK_NODE_NAMES))
+        held = domain in _HELD
+        if not hold_domain(domain):
+            raise ValueError(f"domain {domain} is in use by another flexarm run on this "
+                             f"machine (it holds {lock_path(domain)}); pick another "
+                             "ROS_DOMAIN_ID or unset it")
+        try:
+            taken = sorted(set(nodes_on_domain(domain, wait)) & set(STACK_NODE_NAMES))
+        except BaseException:
+            if not held:
+                release_domain(domain)
+            raise
         if taken:
+            if not held:
+                release_domain(domain)
             raise ValueError(f"domain {domain} already has stack nodes ({', '.join(taken)}): "
                              "another run is using it; pick another ROS_DOMAIN_ID or unset "
                              "it")
         return domain
     pool = domain_pool(os.environ.get("FLEXARM_DOMAINS"))
-    candidates = random.sample(pool, k=min(int(tries), len(pool)))
+    free = [d for d in pool if d not in _HELD]
+    candidates = random.sample(free, k=min(int(tries), len(free)))
+    locked, busy = [], []
     for domain in candidates:
-        if not nodes_on_domain(domain, wait):
+        if not hold_domain(domain):
+            locked.append(domain)
+            continue
+        try:
+            names = nodes_on_domain(domain, wait)
+        except BaseException:
+            release_domain(domain)
+            raise
+        if not names:
             return domain
-    raise ValueError(f"no free ROS domain among {candidates} (each has participants)")
+        busy.append(domain)
+        release_domain(domain)
+    why = [f"{what}: {ds}" for what, ds in (("locked by another flexarm run", locked),
+                                             ("with participants", busy)) if ds]
+    raise ValueError(f"no free ROS domain among {candidates} ({'; '.join(why) or 'none'})")
 
 
 def main(argv=None) -> int:
@@ -125,10 +227,15 @@ def main(argv=None) -> int:
     ap.add_argument("--wait", type=float, default=3.5, help="discovery time per probe [s] "
                     "(a process announces itself every 3 s)")
     ap.add_argument("--tries", type=int, default=8, help="random domains to probe")
+    ap.add_argument("--lock-path", action="store_true", help="also print the domain's lock "
+                    "file (the caller takes it: this process's lock ends with it)")
     a = ap.parse_args(argv)
     try:
-        print(choose_domain(os.environ.get("ROS_DOMAIN_ID"), a.wait, a.tries))
-    except (ValueError, RuntimeError, subprocess.TimeoutExpired) as exc:
+        domain = choose_domain(os.environ.get("ROS_DOMAIN_ID"), a.wait, a.tries)
+        print(domain)
+        if a.lock_path:
+            print(lock_path(domain))
+    except (ValueError, RuntimeError, OSError, subprocess.TimeoutExpired) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0

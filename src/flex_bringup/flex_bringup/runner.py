@@ -175,98 +175,107 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
     KeyboardInterrupt
         After SIGINT/SIGTERM, once the script stopped the nodes (the bag is finalised).
     """
-    from .domain import choose_domain
+    from .domain import choose_domain, held_domains, held_lock_fd, release_domain
 
     script = find_run_script()
     out_dir = Path(out_dir).resolve()
     requested = str(domain) if domain is not None else os.environ.get("ROS_DOMAIN_ID")
+    chosen = False
     if os.environ.get("FLEXARM_DOMAIN_CHECKED") == "1" and requested:
-        dom = int(requested)  # the caller checked it already (e.g. the benchmark)
+        dom = int(requested)  # the caller checked (and holds) it already, e.g. the benchmark
     else:
+        before = held_domains()
         try:
             dom = choose_domain(requested)
-        except ValueError as exc:
+        except (ValueError, OSError) as exc:
             raise RunError(str(exc), 2) from None
-    cmd = ["bash", str(script), "--controller", controller, "--gains", gains, "--mode", mode,
-           "--deployment", deployment, "--duration", repr(float(duration)),
-           "--out", str(out_dir)]
-    if params_file:
-        cmd += ["--params", str(Path(params_file).resolve())]
-    if plant_params_file:
-        cmd += ["--plant-params", str(Path(plant_params_file).resolve())]
-    if control_period is not None:
-        cmd += ["--control-period", repr(float(control_period))]
-    if timeout:
-        cmd += ["--timeout", repr(float(timeout))]
-    if executor:
-        cmd += ["--executor", executor]
-    if rt_priority is not None:  # None: the script's auto (config.realtime_defaults)
-        cmd += ["--rt-priority", str(int(rt_priority))]
-    if cpu is not None:
-        cmd += ["--cpu", str(int(cpu))]
-    if not record:
-        cmd += ["--no-record"]
-    if foxglove is not None:
-        cmd += ["--foxglove", str(int(foxglove))]
-        if foxglove_host:
-            cmd += ["--foxglove-host", str(foxglove_host)]
-    env = dict(os.environ, ROS_DOMAIN_ID=str(dom), FLEXARM_DOMAIN_CHECKED="1")
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    interrupted = []
-
-    def on_signal(signum, _frame):
-        interrupted.append(signum)
-
-    previous = ({} if stop_event is not None else
-                {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)})
-    watch = _ClockWatch(dom) if progress else None
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=_stderr_fd(), env=env,
-                            start_new_session=True)
-    t0, t_first, last_print = time.monotonic(), None, 0.0
-    outer = None if not timeout else float(timeout) + STOP_GRACE_S + 300.0
-    tty = sys.stderr.isatty()
+        chosen = dom not in before  # a lock the caller holds stays the caller's
     try:
-        rc = None
-        while rc is None:
-            try:
-                rc = proc.wait(timeout=0.25)
-            except subprocess.TimeoutExpired:
-                pass
-            if interrupted or (stop_event is not None and stop_event.is_set()):
-                proc.send_signal(signal.SIGTERM)
+        cmd = ["bash", str(script), "--controller", controller, "--gains", gains, "--mode", mode,
+               "--deployment", deployment, "--duration", repr(float(duration)),
+               "--out", str(out_dir)]
+        if params_file:
+            cmd += ["--params", str(Path(params_file).resolve())]
+        if plant_params_file:
+            cmd += ["--plant-params", str(Path(plant_params_file).resolve())]
+        if control_period is not None:
+            cmd += ["--control-period", repr(float(control_period))]
+        if timeout:
+            cmd += ["--timeout", repr(float(timeout))]
+        if executor:
+            cmd += ["--executor", executor]
+        if rt_priority is not None:  # None: the script's auto (config.realtime_defaults)
+            cmd += ["--rt-priority", str(int(rt_priority))]
+        if cpu is not None:
+            cmd += ["--cpu", str(int(cpu))]
+        if not record:
+            cmd += ["--no-record"]
+        if foxglove is not None:
+            cmd += ["--foxglove", str(int(foxglove))]
+            if foxglove_host:
+                cmd += ["--foxglove-host", str(foxglove_host)]
+        env = dict(os.environ, ROS_DOMAIN_ID=str(dom), FLEXARM_DOMAIN_CHECKED="1")
+        env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        interrupted = []
+
+        def on_signal(signum, _frame):
+            interrupted.append(signum)
+
+        previous = ({} if stop_event is not None else
+                    {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)})
+        watch = _ClockWatch(dom) if progress else None
+        lock = held_lock_fd(dom)  # every process of the run inherits the domain's lock
+        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=_stderr_fd(), env=env,
+                                start_new_session=True,
+                                pass_fds=() if lock is None else (lock,))
+        t0, t_first, last_print = time.monotonic(), None, 0.0
+        outer = None if not timeout else float(timeout) + STOP_GRACE_S + 300.0
+        tty = sys.stderr.isatty()
+        try:
+            rc = None
+            while rc is None:
                 try:
-                    proc.wait(timeout=STOP_GRACE_S)
+                    rc = proc.wait(timeout=0.25)
                 except subprocess.TimeoutExpired:
                     pass
-                raise KeyboardInterrupt
-            if outer is not None and time.monotonic() - t0 > outer:
-                proc.send_signal(signal.SIGTERM)
-                try:
-                    proc.wait(timeout=STOP_GRACE_S)
-                except subprocess.TimeoutExpired:
-                    pass
-                rc = 124
-            if watch is not None and time.monotonic() - last_print >= 1.0:
-                if watch.sim_s is not None and t_first is None:
-                    t_first = (time.monotonic(), watch.sim_s)
-                line = _progress_line(watch.sim_s, duration, t0, t_first,
-                                      control_period or 0.001)
-                sys.stderr.write(("\r" + line.ljust(90)) if tty else line + "\n")
-                sys.stderr.flush()
-                last_print = time.monotonic()
-        if watch is not None and tty:
-            sys.stderr.write("\n")
+                if interrupted or (stop_event is not None and stop_event.is_set()):
+                    proc.send_signal(signal.SIGTERM)
+                    try:
+                        proc.wait(timeout=STOP_GRACE_S)
+                    except subprocess.TimeoutExpired:
+                        pass
+                    raise KeyboardInterrupt
+                if outer is not None and time.monotonic() - t0 > outer:
+                    proc.send_signal(signal.SIGTERM)
+                    try:
+                        proc.wait(timeout=STOP_GRACE_S)
+                    except subprocess.TimeoutExpired:
+                        pass
+                    rc = 124
+                if watch is not None and time.monotonic() - last_print >= 1.0:
+                    if watch.sim_s is not None and t_first is None:
+                        t_first = (time.monotonic(), watch.sim_s)
+                    line = _progress_line(watch.sim_s, duration, t0, t_first,
+                                          control_period or 0.001)
+                    sys.stderr.write(("\r" + line.ljust(90)) if tty else line + "\n")
+                    sys.stderr.flush()
+                    last_print = time.monotonic()
+            if watch is not None and tty:
+                sys.stderr.write("\n")
+        finally:
+            if watch is not None:
+                watch.stop()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+            _kill_group(proc)  # anything left in the script's process group
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        if rc in (3, 4):
+            return out_dir / "bag"  # the run ended early but completely: the caller reports it
+        if rc != 0:
+            raise RunError(f"run_stack.sh exited with code {rc}; logs in {out_dir / 'logs'}", rc)
+        return out_dir / "bag"
     finally:
-        if watch is not None:
-            watch.stop()
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-        _kill_group(proc)  # anything left in the script's process group
-        for s, handler in previous.items():
-            signal.signal(s, handler)
-    if rc in (3, 4):
-        return out_dir / "bag"  # the run ended early but completely: the caller reports it
-    if rc != 0:
-        raise RunError(f"run_stack.sh exited with code {rc}; logs in {out_dir / 'logs'}", rc)
-    return out_dir / "bag"
+        if chosen:  # the script's processes inherited the lock: it ends with the last one
+            release_domain(dom)

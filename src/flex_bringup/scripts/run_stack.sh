@@ -29,7 +29,9 @@
 # any node starts (exit 2); the bridge ending during the run is a warning, not a failure.
 #
 # Domain: with ROS_DOMAIN_ID set it must hold no node with a stack name (else the run is
-# refused); unset, a free domain is picked (python -m flex_bringup.domain). The domain is
+# refused); unset, a free domain is picked (python -m flex_bringup.domain). The run holds the
+# domain's lock (flexarm-domains/<id>.lock in the temporary directory) until its last
+# process exits, so two runs started at the same moment never share a domain. The domain is
 # printed, and DIR/env.sh holds the line for a second terminal (`source DIR/env.sh`).
 #
 # The plant runs the experiment and exits by itself: 0 finished, 3 diverged (the envelope
@@ -156,9 +158,26 @@ fi
 # ------------------------------------------------------------------ environment
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
 if [[ "${FLEXARM_DOMAIN_CHECKED:-}" == 1 && -n "${ROS_DOMAIN_ID:-}" ]]; then
-    domain="$ROS_DOMAIN_ID"  # flexarm run checked it already
-elif ! domain="$("$python" -m flex_bringup.domain 2>"$logs/domain.err")"; then
-    die "$(tail -n 1 "$logs/domain.err" | sed 's/^error: //')"
+    domain="$ROS_DOMAIN_ID"  # flexarm run checked it and passed its lock down (inherited)
+else
+    # The chooser holds the domain's lock while it probes and exits; this script takes the
+    # lock back for the run (fd 9, inherited by every node; the kernel drops it when the
+    # last one exits). Another run that took it in between wins: choose again.
+    for try in 1 2 3 4 5; do
+        if ! chosen="$("$python" -m flex_bringup.domain --lock-path 2>"$logs/domain.err")"; then
+            die "$(tail -n 1 "$logs/domain.err" | sed 's/^error: //')"
+        fi
+        domain="$(sed -n 1p <<<"$chosen")"
+        exec 9<"$(sed -n 2p <<<"$chosen")"
+        if flock -n 9; then
+            break
+        fi
+        exec 9<&-
+        if [[ -n "${ROS_DOMAIN_ID:-}" || $try -eq 5 ]]; then
+            die "domain $domain is in use by another flexarm run on this machine; pick" \
+                "another ROS_DOMAIN_ID or unset it"
+        fi
+    done
 fi
 export ROS_DOMAIN_ID="$domain"
 export ROS_LOG_DIR="$logs/ros"

@@ -36,7 +36,11 @@ if 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 100 or os.environ.get("PYTEST_XDIST_
                                   os.environ.get("PYTEST_XDIST_WORKER"),
                                   int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1")))
     os.environ["ROS_DOMAIN_ID"] = str(_own)
-    os.environ.setdefault("FLEXARM_DOMAINS", _pool)
+    # A pool set here in pytest's main process reaches its xdist workers through their
+    # environment: each worker replaces it with its own block (only a pool the user set is
+    # kept). With the main process's 1..100 inherited, two workers' runs shared domains.
+    if os.environ.get("FLEXARM_DOMAINS") in (None, "", os.environ.get("_FLEXARM_DOMAINS_SET")):
+        os.environ["FLEXARM_DOMAINS"] = os.environ["_FLEXARM_DOMAINS_SET"] = _pool
 os.environ["MPLBACKEND"] = "Agg"  # tests never open windows
 # Small dense problems on a 2-core machine: BLAS threads only add contention.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
