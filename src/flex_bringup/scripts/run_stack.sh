@@ -169,6 +169,10 @@ else
         fi
         domain="$(sed -n 1p <<<"$chosen")"
         exec 9<"$(sed -n 2p <<<"$chosen")"
+        if ! command -v flock >/dev/null; then
+            log "warning: no flock(1) (util-linux): the domain is probed but not locked"
+            break
+        fi
         if flock -n 9; then
             break
         fi
