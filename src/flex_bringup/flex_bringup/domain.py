@@ -76,7 +76,10 @@ def hold_domain(domain: int) -> bool:
             path.parent.chmod(0o1777)
         except OSError:
             pass
-    fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
+    try:  # open first: O_CREAT on another user's file in a sticky directory is refused
+        fd = os.open(path, os.O_RDONLY)  # where fs.protected_regular is set
+    except FileNotFoundError:
+        fd = os.open(path, os.O_RDONLY | os.O_CREAT, 0o666)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
