@@ -193,5 +193,6 @@ def test_the_gif_shows_the_arm_moving(recorded, tmp_path):
     assert len(frames) >= 8
     first, last = frames[0], frames[-1]
     assert ImageChops.difference(first, last).getbbox() is not None  # the arm moved
-    dark = sum(1 for p in first.getdata() if sum(p) < 300)
+    pixels = getattr(first, "get_flattened_data", None) or first.getdata  # Pillow >= 12.1
+    dark = sum(1 for p in pixels() if sum(p) < 300)
     assert dark > 200  # something is drawn (the links), not a blank canvas

@@ -522,6 +522,7 @@ def test_compiled_step_equals_numpy_reference_over_a_closed_loop_run(seed):
     assert fast.z_norm == pytest.approx(ref.z_norm, rel=1e-12)
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # what it tests
 def test_compiled_step_rejects_an_overflowing_update_and_keeps_the_state():
     # learning rates so large that one update overflows: FloatingPointError, state kept
     for compiled in (True, False):
