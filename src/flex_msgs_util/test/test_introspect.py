@@ -83,8 +83,16 @@ class Live:
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.talker)
         self.executor.add_node(self.listener)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
+
+    def _spin(self):
+        # Not executor.spin(): shutdown() destroys the executor's guard condition after at
+        # most its timeout, and a spin still inside spin_once then fails in its thread (a
+        # loaded CI run: AttributeError 'NoneType' has no attribute 'trigger').
+        while not self._stop.is_set() and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def _tick(self):
         self.sent += 1
@@ -96,8 +104,10 @@ class Live:
         self.received += 1
 
     def close(self):
+        self._stop.set()
+        self.thread.join(timeout=10.0)
+        assert not self.thread.is_alive(), "the spin thread did not stop"
         self.executor.shutdown(timeout_sec=2.0)
-        self.thread.join(timeout=5.0)
         self.talker.destroy_node()
         self.listener.destroy_node()
 
