@@ -182,3 +182,15 @@ def test_a_run_gives_back_only_the_lock_it_took(lock_dir, tmp_path, monkeypatch,
                        progress=False)
     assert err.value.code == 2
     assert (a in dom.held_domains()) is caller_holds
+
+
+@pytest.mark.parametrize("value", ["abc", "0", "-1", "nan", "inf"])
+def test_a_bad_probe_wait_is_one_line_naming_it(monkeypatch, value):
+    monkeypatch.setenv("FLEXARM_DOMAIN_WAIT", value)
+    with pytest.raises(ValueError, match="FLEXARM_DOMAIN_WAIT: expected a discovery time > 0"):
+        dom.probe_wait()
+    assert dom.probe_wait(0.5) == 0.5  # an explicit wait wins
+    out = subprocess.run([sys.executable, "-m", "flex_bringup.domain"], env=dict(os.environ),
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and out.stderr.count("\n") == 1
+    assert "FLEXARM_DOMAIN_WAIT" in out.stderr and repr(value) in out.stderr

@@ -464,7 +464,7 @@ def test_run_script_refuses_a_domain_with_another_stack(tmp_path):
     # 215..218 is this test's, 219..222 the walkthrough's, 223..232 the multi-host tests'
     # (pytest-xdist may run them at once)
     domain = str(os.getpid() % 4 + 215)
-    env = _env(ROS_DOMAIN_ID=domain)
+    env = _env(ROS_DOMAIN_ID=domain, FLEXARM_DOMAIN_WAIT="3.5")  # the probe finds it
     squatter = subprocess.Popen([sys.executable, "-c", (
         "import rclpy, time\nrclpy.init()\nn = rclpy.create_node('plant')\n"
         "print('up', flush=True)\ntime.sleep(120)\n")], env=env, stdout=subprocess.PIPE,

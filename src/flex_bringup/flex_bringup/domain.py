@@ -8,7 +8,9 @@ anything, the run script asks :func:`choose_domain`:
   trajectory, slow_controller, fast_controller, torque_summer, recorder, composed/chained
   stack); else the run is refused with one line;
 * without it, random domains in 1..100 are probed (discovery for ``wait`` seconds, 3.5 by
-  default: a running process announces itself every 3 s) until one has no participant.
+  default: a running process announces itself every 3 s; ``FLEXARM_DOMAIN_WAIT`` sets
+  another default, the test set-up 2 s, its runs being kept apart by the locks below)
+  until one has no participant.
   ``FLEXARM_DOMAINS`` (``lo-hi`` or a comma list, in 0..232) narrows that pool: the test
   set-up gives each pytest worker its own, so a run started by one test never lands on
   the domain of another worker's nodes between two of its probes.
@@ -31,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import math
 import os
 import random
 import subprocess
@@ -40,10 +43,14 @@ from pathlib import Path
 
 from flex_msgs_util.names import NODES, RECORDER
 
-__all__ = ["STACK_NODE_NAMES", "choose_domain", "domain_pool", "held_domains", "held_lock_fd",
-           "hold_domain", "lock_path", "nodes_on_domain", "release_domain"]
+__all__ = ["PROBE_WAIT_S", "STACK_NODE_NAMES", "choose_domain", "domain_pool", "held_domains",
+           "held_lock_fd", "hold_domain", "lock_path", "nodes_on_domain", "probe_wait",
+           "release_domain"]
 
 STACK_NODE_NAMES = (*NODES, RECORDER)
+#: Default discovery time of a probe [s]: a running participant announces itself every 3 s
+#: (one answering a new participant at once was seen within 0.4-1.3 s on a loaded machine).
+PROBE_WAIT_S = 3.5
 
 #: Domain -> file descriptor of the lock this process holds on it.
 _HELD: dict[int, int] = {}
@@ -128,7 +135,7 @@ rclpy.try_shutdown(context=ctx)
 """
 
 
-def nodes_on_domain(domain: int, wait: float = 3.5) -> list[str]:
+def nodes_on_domain(domain: int, wait: float = PROBE_WAIT_S) -> list[str]:
     """Names of the nodes discovered on ``domain`` within ``wait`` seconds.
 
     Runs in a subprocess: the domain id of a context is fixed when rclpy starts DDS.
@@ -166,9 +173,43 @@ def domain_pool(spec: str | None) -> list[int]:
     return sorted(set(pool))
 
 
-def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 8) -> int:
+def probe_wait(wait: float | None = None) -> float:
+    """The discovery time of a probe [s]: ``wait``, else ``$FLEXARM_DOMAIN_WAIT``, else
+    :data:`PROBE_WAIT_S`.
+
+    Raises
+    ------
+    ValueError
+        ``FLEXARM_DOMAIN_WAIT`` that is not a number > 0 (the message names it).
+    """
+    if wait is not None:
+        return float(wait)
+    text = os.environ.get("FLEXARM_DOMAIN_WAIT")
+    if text in (None, ""):
+        return PROBE_WAIT_S
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not value > 0 or not math.isfinite(value):
+        raise ValueError(f"FLEXARM_DOMAIN_WAIT: expected a discovery time > 0 [s], got "
+                         f"{text!r}")
+    return value
+
+
+def choose_domain(requested: str | None = None, wait: float | None = None,
+                  tries: int = 8) -> int:
     """The domain for a run (see the module docstring); this process holds its lock
     (:func:`hold_domain`) on return, until :func:`release_domain` or its exit.
+
+    Parameters
+    ----------
+    requested : str, optional
+        The domain asked for (``ROS_DOMAIN_ID``); None or "": pick one from the pool.
+    wait : float, optional
+        Discovery time of each probe [s] (default :func:`probe_wait`).
+    tries : int
+        Random domains of the pool to try.
 
     Raises
     ------
@@ -176,6 +217,7 @@ def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 
         A requested domain that is not 0..232, that another run holds the lock of, or that
         already holds stack nodes; or no free domain found.
     """
+    wait = probe_wait(wait)
     if requested not in (None, ""):
         try:
             domain = int(requested)
@@ -227,8 +269,9 @@ def choose_domain(requested: str | None = None, wait: float = 3.5, tries: int = 
 def main(argv=None) -> int:
     """Print the chosen domain id (exit 0) or one error line (exit 2)."""
     ap = argparse.ArgumentParser(prog="python -m flex_bringup.domain", description=__doc__)
-    ap.add_argument("--wait", type=float, default=3.5, help="discovery time per probe [s] "
-                    "(a process announces itself every 3 s)")
+    ap.add_argument("--wait", type=float, default=None, help="discovery time per probe [s] "
+                    "(default $FLEXARM_DOMAIN_WAIT, else 3.5: a process announces itself "
+                    "every 3 s)")
     ap.add_argument("--tries", type=int, default=8, help="random domains to probe")
     ap.add_argument("--lock-path", action="store_true", help="also print the domain's lock "
                     "file (the caller takes it: this process's lock ends with it)")

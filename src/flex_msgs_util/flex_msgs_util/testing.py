@@ -41,6 +41,10 @@ if 1 <= int(os.environ["ROS_DOMAIN_ID"]) <= 100 or os.environ.get("PYTEST_XDIST_
     # kept). With the main process's 1..100 inherited, two workers' runs shared domains.
     if os.environ.get("FLEXARM_DOMAINS") in (None, "", os.environ.get("_FLEXARM_DOMAINS_SET")):
         os.environ["FLEXARM_DOMAINS"] = os.environ["_FLEXARM_DOMAINS_SET"] = _pool
+# A run's probe of its domain (flex_bringup.domain): 2 s instead of 3.5 s. The domain
+# locks and the per-worker pools keep the tests' runs apart; a participant that answers a
+# new one was seen within 0.4-1.3 s on a loaded machine, so the probe still sees one.
+os.environ.setdefault("FLEXARM_DOMAIN_WAIT", "2.0")
 os.environ["MPLBACKEND"] = "Agg"  # tests never open windows
 # Small dense problems on a 2-core machine: BLAS threads only add contention.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
