@@ -197,6 +197,17 @@ def probe_wait(wait: float | None = None) -> float:
     return value
 
 
+def _probe_locked(domain: int, wait: float, held: bool) -> list[str]:
+    """:func:`nodes_on_domain` of a domain whose lock this process holds; a probe that fails
+    gives the lock back unless it was ``held`` before the caller took it."""
+    try:
+        return nodes_on_domain(domain, wait)
+    except BaseException:
+        if not held:
+            release_domain(domain)
+        raise
+
+
 def choose_domain(requested: str | None = None, wait: float | None = None,
                   tries: int = 8) -> int:
     """The domain for a run (see the module docstring); this process holds its lock
@@ -231,12 +242,7 @@ def choose_domain(requested: str | None = None, wait: float | None = None,
             raise ValueError(f"domain {domain} is in use by another flexarm run on this "
                              f"machine (it holds {lock_path(domain)}); pick another "
                              "ROS_DOMAIN_ID or unset it")
-        try:
-            taken = sorted(set(nodes_on_domain(domain, wait)) & set(STACK_NODE_NAMES))
-        except BaseException:
-            if not held:
-                release_domain(domain)
-            raise
+        taken = sorted(set(_probe_locked(domain, wait, held)) & set(STACK_NODE_NAMES))
         if taken:
             if not held:
                 release_domain(domain)
@@ -252,12 +258,7 @@ def choose_domain(requested: str | None = None, wait: float | None = None,
         if not hold_domain(domain):
             locked.append(domain)
             continue
-        try:
-            names = nodes_on_domain(domain, wait)
-        except BaseException:
-            release_domain(domain)
-            raise
-        if not names:
+        if not _probe_locked(domain, wait, False):
             return domain
         busy.append(domain)
         release_domain(domain)
