@@ -8,6 +8,7 @@ states, and `flexarm run` summarised that as finished (exit 0). These tests hold
 the three defences to what it must do.
 """
 
+import copy
 import json
 import os
 import subprocess
@@ -139,29 +140,30 @@ def _with_plant(tmp_path, **plant):
 
 
 def test_a_bag_with_states_the_plant_never_made_is_not_the_runs_record(samples_04, tmp_path):
-    s = run_offline(build_stack("sclc", "tuned"), duration=0.4)
+    s = copy.copy(samples_04)  # the check sets outcome, cause and t_event_s only
     check_bag_against_plant(s, _with_plant(tmp_path, outcome="stalled", steps=0,
                                            t_event_s=0.0, cause="no command answering state 0"))
     assert s.outcome == "stalled" and s.t_event_s == 0.0
     assert s.cause.startswith("no command answering state 0; the bag holds 401 states")
     assert "another stack" in s.cause
     # the plant finished too, but made fewer steps than the bag holds: failed
-    s = run_offline(build_stack("sclc", "tuned"), duration=0.4)
+    s = copy.copy(samples_04)
     check_bag_against_plant(s, _with_plant(tmp_path, outcome="finished", steps=300))
     assert s.outcome == "failed" and "300 steps" in s.cause
 
 
 def test_a_bag_that_agrees_with_its_plant_is_left_alone(samples_04, tmp_path):
-    before = (samples_04.outcome, samples_04.cause)
-    check_bag_against_plant(samples_04, _with_plant(tmp_path, outcome="finished", steps=400))
-    check_bag_against_plant(samples_04, tmp_path / "no-such-run")  # no plant summary
+    s = copy.copy(samples_04)
+    before = (s.outcome, s.cause, s.t_event_s)
+    check_bag_against_plant(s, _with_plant(tmp_path, outcome="finished", steps=400))
+    check_bag_against_plant(s, tmp_path / "no-such-run")  # no plant summary
     (tmp_path / "plant_summary.json").write_text("{not json")
-    check_bag_against_plant(samples_04, tmp_path)
-    assert (samples_04.outcome, samples_04.cause) == before
+    check_bag_against_plant(s, tmp_path)
+    assert (s.outcome, s.cause, s.t_event_s) == before
 
 
 def test_a_finished_bag_whose_plant_stalled_takes_the_plants_outcome(samples_04, tmp_path):
-    s = run_offline(build_stack("sclc", "tuned"), duration=0.4)
+    s = copy.copy(samples_04)
     check_bag_against_plant(s, _with_plant(tmp_path, outcome="diverged", steps=400,
                                            t_event_s=0.25, cause="|theta1| > pi"))
     assert s.outcome == "diverged" and s.t_event_s == 0.25 and "|theta1| > pi" in s.cause

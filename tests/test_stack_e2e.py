@@ -170,13 +170,13 @@ def test_in_process_with_recorder_gives_a_sim_time_bag(tmp_path, sclc_short):
     counts = {t.name: t.count for t in reader.topics()}
     assert all(counts.get(t, 0) > 0 for t in STACK_TOPICS), counts
     # 101 states; a state resent in lockstep (no answer within 0.5 s on a loaded machine)
-    # is recorded again with its own stamp, so the count guarantees at least 101 messages
+    # is recorded again with the same stamp, so the count guarantees at least 101 messages
     # and exactly 101 distinct stamps (bag_to_samples' rows)
     assert counts["/joint_states"] >= 101
-    assert len(bag_to_samples(got.meta["bag"])) == 101
+    from_bag = bag_to_samples(got.meta["bag"])
+    assert len(from_bag) == 101
     info = bag_info(got.meta["bag"])
     assert info["duration_s"] == pytest.approx(0.1, abs=0.011)  # sim time, not wall time
-    from_bag = bag_to_samples(got.meta["bag"])
     assert_same(from_bag, sclc_short, keys=("x", "theta_d", "u_bar", "u_f", "u", "u_applied",
                                             "tip", "energy"), n=101)
 
@@ -184,14 +184,12 @@ def test_in_process_with_recorder_gives_a_sim_time_bag(tmp_path, sclc_short):
 def _can_use_sched_fifo() -> bool:
     import threading
 
+    from flex_msgs_util.node import apply_realtime
+
     ok = []
 
     def probe():  # a thread of its own: the policy is per thread and ends with it
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-            ok.append(True)
-        except OSError:
-            ok.append(False)
+        ok.append(apply_realtime(1, -1) == "")  # what the chained loop thread calls
 
     th = threading.Thread(target=probe)
     th.start()
