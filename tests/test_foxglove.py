@@ -185,7 +185,9 @@ def test_bag_play_serves_the_recording_with_sim_time(live):
         sub = client.subscribe_topic("/joint_states")
         frames = []
         end = time.monotonic() + 120.0
-        while proc.poll() is None and time.monotonic() < end and not client.closed:
+        # Until the server closes the connection, not until the process ends: frames sent
+        # before its end may still be unread (a loaded run missed the last time frame).
+        while time.monotonic() < end and not client.closed:
             try:
                 client.poll(0.05)
             except Exception:  # noqa: BLE001 - playback ended, the server stopped

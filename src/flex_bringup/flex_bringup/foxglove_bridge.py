@@ -438,6 +438,7 @@ def serve(context, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, **params)
     thread.start()
     try:
         yield node
+        _settle(node)
     finally:
         stop.set()
         thread.join(timeout=5.0)
@@ -445,6 +446,21 @@ def serve(context, port: int = DEFAULT_PORT, host: str = DEFAULT_HOST, **params)
         executor.remove_node(node)
         node.destroy_node()
         executor.shutdown(timeout_sec=1.0)
+
+
+def _settle(node, quiet_s: float = 0.2, limit_s: float = 3.0) -> None:
+    """Let the bridge forward what was published before the ``with`` block ended: wait
+    until it forwarded nothing for ``quiet_s`` (at most ``limit_s``). Without this wait a
+    bag's last messages, and the sim time they carry, could still be in DDS when the server
+    stopped (a client once saw 1.495 s as the last time of a 1.5 s bag)."""
+    end = time.monotonic() + limit_s
+    seen = sum(node.forwarded.values())
+    while time.monotonic() < end:
+        time.sleep(quiet_s)
+        now = sum(node.forwarded.values())
+        if now == seen:
+            return
+        seen = now
 
 
 def _niced():
