@@ -3,11 +3,11 @@
 #
 #   1. .venv at the repo root (python3.11: the ros-jazzy-* wheels are cp311 only),
 #   2. pinned dependencies: requirements.txt with constraints.txt,
-#   3. the six ament_python packages under src/ installed *editable* into .venv,
+#   3. the ament_python packages under src/ installed *editable* into .venv,
 #   4. `colcon build` of src/ into build/ install/ log/ (proves colcon accepts the workspace),
 #   5. a smoke import of rclpy, flex_plant_sim and the flexarm CLI,
 #   6. the numba caches of the plant, NN, fast-controller and trajectory kernels and of the compiled
-#      chain and offline loop (flex_bringup.chain_kernels) warmed (fails set-up if numba cannot compile).
+#      chain and offline loop (flex_chain.kernels) warmed (fails set-up if numba cannot compile).
 #
 # Where the console scripts go (checked by experiment with pip 26.3, setuptools 79.0.1 and
 # colcon-core 0.21.3):
@@ -34,7 +34,8 @@ log() { printf 'setup: %s\n' "$*" >&2; }
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 VENV="$ROOT/.venv"
-PACKAGES=(flex_msgs_util flex_plant_sim flex_trajectory flex_slow_nn flex_fast_hinf flex_bringup)
+PACKAGES=(flex_msgs_util flex_plant_sim flex_trajectory flex_slow_nn flex_fast_hinf flex_chain
+          flex_analysis flex_foxglove flex_bringup flex_bench flex_cli)
 start=$SECONDS
 
 if [[ ! -x "$VENV/bin/python" ]]; then
@@ -78,7 +79,7 @@ fi
 grep -E '^Summary:' "$colcon_out" | sed 's/^/setup: colcon: /' >&2 || true
 
 log "smoke check"
-"$VENV/bin/python" -c 'import rclpy, flex_plant_sim, flex_bringup.cli'
+"$VENV/bin/python" -c 'import rclpy, flex_plant_sim, flex_cli.main'
 for f in "$VENV/bin/flexarm" "install/flex_plant_sim/lib/flex_plant_sim/plant" \
         "install/flex_bringup/lib/flex_bringup/run_stack.sh"; do
     if [[ ! -x "$f" ]]; then
@@ -125,8 +126,8 @@ from flex_fast_hinf.core import FastHinfController
 from flex_fast_hinf.design import HinfWeights
 for w in (HinfWeights.paper(), HinfWeights.tuned()):  # the schedules (disk cache)
     FastHinfController(ArmParams(), w)
-from flex_bringup.closed_loop import build_stack, run_offline
-from flex_bringup.compiled_chain import CompiledChain
+from flex_chain.closed_loop import build_stack, run_offline
+from flex_chain.compiled import CompiledChain
 st = build_stack("sclc", "tuned")
 assert run_offline(st, 0.01, engine="compiled").outcome == "finished"
 CompiledChain(lambda: st.trajectory, st.slow, st.fast, st.summer, 2, 1e-3, 1000000,

@@ -4,8 +4,8 @@ import math
 
 import numpy as np
 
-from flex_bringup import bench
-from flex_plant_sim.demo import plot_pulse, pulse_response
+from flex_analysis.pulse import plot_pulse, pulse_response
+from flex_bench import suite as bench
 from flex_plant_sim.linear import natural_frequencies
 from flex_plant_sim.model import ArmModel
 from flex_plant_sim.params import ArmParams
@@ -49,20 +49,6 @@ def test_offline_speed_and_the_solve_ivp_comparison_are_measured():
     res = bench.bench_offline(duration=0.2, ivp_periods=5)
     assert set(res) == {"rtf", "solve_ivp_ratio"}
     assert res["rtf"] > 0 and res["solve_ivp_ratio"] > 0
-
-
-def test_bag_complete_counts_the_distinct_states_of_a_bag(tmp_path):
-    """bag_complete: distinct /joint_states stamps in the bag per state of the run."""
-    from flex_msgs_util.bag import BagWriter
-    from flex_msgs_util.msgs import pack_joint_state
-
-    with BagWriter(tmp_path / "bag") as w:
-        w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
-        for k in (0, 1, 1, 2, 4):  # a resent state counts once; state 3 is missing
-            msg = pack_joint_state(["joint1"], [0.0], stamp_ns=k * 1_000_000)
-            w.write_message("/joint_states", msg, k * 1_000_000)
-    assert bench.bag_complete(tmp_path / "bag", steps=4) == 4 / 5
-    assert bench.bag_complete(tmp_path / "nothing", steps=4) == 0.0
 
 
 def test_the_chain_cpu_is_measured_for_both_chains():

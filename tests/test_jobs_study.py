@@ -31,7 +31,7 @@ BIN = Path(sys.executable).parent
 
 
 def flexarm(*args, timeout=600, **kw):
-    return subprocess.run([sys.executable, "-m", "flex_bringup.cli", *map(str, args)],
+    return subprocess.run([sys.executable, "-m", "flex_cli.main", *map(str, args)],
                           capture_output=True, text=True, timeout=timeout, **kw)
 
 
@@ -139,7 +139,7 @@ def test_study_quick_on_a_local_dask_cluster_equals_the_default_pool(reference, 
 def test_an_interrupted_study_resumes_and_equals_an_uninterrupted_one(reference, tmp_path):
     n_jobs = numbers(reference)["meta"]["n_jobs"]
     log = open(tmp_path / "first.log", "w")
-    p = subprocess.Popen([sys.executable, "-m", "flex_bringup.cli",
+    p = subprocess.Popen([sys.executable, "-m", "flex_cli.main",
                           *study_args(tmp_path)], stdout=subprocess.DEVNULL, stderr=log)
     try:
         wait_for(lambda: n_cached(tmp_path) >= 12 or p.poll() is not None, 300,
@@ -182,7 +182,7 @@ def test_a_study_survives_a_killed_dask_worker_in_workers_without_rclpy(referenc
     by_pid = {p.pid: p for p in workers}
     assert set(pids.values()) == set(by_pid)
     log = open(tmp_path / "study.log", "w")
-    p = subprocess.Popen([sys.executable, "-m", "flex_bringup.cli",
+    p = subprocess.Popen([sys.executable, "-m", "flex_cli.main",
                           *study_args(tmp_path / "out", "--scheduler", address)],
                          stdout=subprocess.DEVNULL, stderr=log)
     try:

@@ -496,8 +496,8 @@ def test_closed_loop_across_the_link(request, tmp_path, record_property, where):
     """Plant + recorder in A, the controllers in B, in lockstep over the veth: the plant
     finishes every step, the bag equals the offline loop bit for bit, the latency is
     reported. ``one-host``: the same run in this namespace (the comparison)."""
-    from flex_bringup.closed_loop import build_stack, run_offline
-    from flex_bringup.samples import bag_to_samples
+    from flex_analysis.recording import bag_to_samples
+    from flex_chain.closed_loop import build_stack, run_offline
 
     ros_logs = tmp_path / "ros"
     ros_logs.mkdir()

@@ -262,7 +262,7 @@ def test_bag_plot_cli_draws_figures_from_a_recording(recording, tmp_path):
     """``flexarm bag plot`` writes Figs. 5-10 and ``bag info --json`` counts the topics."""
     _, bag = recording
     out = tmp_path / "figures"
-    cli = [sys.executable, "-m", "flex_bringup.cli", "bag"]
+    cli = [sys.executable, "-m", "flex_cli.main", "bag"]
     proc = subprocess.run([*cli, "plot", str(bag), "--out", str(out)], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr

@@ -27,10 +27,10 @@ import pytest
 
 pytest.importorskip("rclpy")
 
+from flex_analysis.recording import bag_to_samples  # noqa: E402
 from flex_bringup.chained import run_chained  # noqa: E402
-from flex_bringup.closed_loop import build_stack, run_offline  # noqa: E402
-from flex_bringup.samples import bag_to_samples  # noqa: E402
 from flex_bringup.stack import run_in_process  # noqa: E402
+from flex_chain.closed_loop import build_stack, run_offline  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -40,7 +40,7 @@ KEYS = ("t", "stamps_ns", "x", "theta_d", "theta_d_dot", "u_bar", "u_f", "u", "u
         "tip", "tip_deflection", "energy")
 STACK_TOPICS = ("/joint_states", "/tip", "/link1_tip", "/reference", "/slow_torque",
                 "/fast_torque", "/torque_cmd", "/clock", "/diagnostics")
-FLEXARM = [sys.executable, "-m", "flex_bringup.cli"]
+FLEXARM = [sys.executable, "-m", "flex_cli.main"]
 
 
 @contextlib.contextmanager

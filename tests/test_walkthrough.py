@@ -19,7 +19,7 @@ import pytest
 
 pytestmark = [pytest.mark.slow, pytest.mark.ros]
 
-FLEXARM = [sys.executable, "-m", "flex_bringup.cli"]
+FLEXARM = [sys.executable, "-m", "flex_cli.main"]
 
 
 def _env(extra=None):

@@ -25,12 +25,15 @@ ENTRY_POINTS = {
         "torque_summer": "flex_msgs_util.summer_node:main",
         "recorder": "flex_msgs_util.recorder_node:main",
     },
+    "flex_chain": {},
+    "flex_analysis": {},
+    "flex_foxglove": {"foxglove_bridge": "flex_foxglove.bridge:main"},
     "flex_bringup": {
-        "flexarm": "flex_bringup.cli:main",
         "composed_stack": "flex_bringup.stack:main",
         "chained_stack": "flex_bringup.chained:main",
-        "foxglove_bridge": "flex_bringup.foxglove_bridge:main",
     },
+    "flex_bench": {},
+    "flex_cli": {"flexarm": "flex_cli.main:main"},
 }
 PACKAGES = sorted(ENTRY_POINTS)
 # package -> the workspace packages it depends on (the one-way graph of
@@ -38,6 +41,8 @@ PACKAGES = sorted(ENTRY_POINTS)
 from test_architecture import ALLOWED as WORKSPACE_DEPS  # noqa: E402
 
 DEP_TAGS = ("depend", "exec_depend", "build_depend", "build_export_depend")
+#: Packages that need no rclpy (what a Dask worker of the study imports).
+ROS_FREE_PACKAGES = {"flex_chain", "flex_analysis"}
 
 
 def _package_xml(pkg):
@@ -68,7 +73,7 @@ def _setup_kwargs(pkg):
     raise AssertionError(f"{pkg}/setup.py has no setup() call")
 
 
-def test_src_holds_exactly_the_six_packages():
+def test_src_holds_exactly_the_workspace_packages():
     found = sorted(p.parent.name for p in SRC.glob("*/package.xml"))
     assert found == PACKAGES
 
@@ -81,7 +86,7 @@ def test_package_xml(pkg):
     assert root.findtext("name") == pkg
     assert root.findtext("export/build_type") == "ament_python"
     deps = {e.text for tag in DEP_TAGS for e in root.iter(tag)}
-    assert "rclpy" in deps
+    assert ("rclpy" in deps) == (pkg not in ROS_FREE_PACKAGES)
     assert deps & set(PACKAGES) == WORKSPACE_DEPS[pkg]
     assert "python3-pytest" in {e.text for e in root.iter("test_depend")}
 
@@ -161,7 +166,7 @@ def _colcon():
     return shutil.which("colcon")
 
 
-def test_colcon_lists_the_six_ament_python_packages():
+def test_colcon_lists_the_ament_python_packages():
     colcon = _colcon()
     if colcon is None:
         pytest.skip("colcon not found")
@@ -187,7 +192,7 @@ def test_colcon_accepts_the_dependency_graph():
                        timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split()[0] == "flex_msgs_util"
-    assert r.stdout.split()[-1] == "flex_bringup"
+    assert r.stdout.split()[-1] == "flex_cli"
 
 
 def test_run_script_is_installed_for_ros2_run():

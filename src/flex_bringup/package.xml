@@ -3,7 +3,7 @@
 <package format="3">
   <name>flex_bringup</name>
   <version>0.1.0</version>
-  <description>Application layer of the flexarm stack: the flexarm command line, the run script, the stack configuration, the in-process and chained deployments, the offline closed loop and the experiments (compare, sweep, study, bench).</description>
+  <description>Bringing the flexarm stack up: the three deployments (separate processes through the run script, composed, chained), the run script, the stack configuration, ROS domains, a run's folder and summary, and the Python API.</description>
   <maintainer email="flexarm@example.com">flexarm maintainers</maintainer>
   <license>Apache-2.0</license>
 
@@ -12,6 +12,9 @@
   <exec_depend>flex_trajectory</exec_depend>
   <exec_depend>flex_slow_nn</exec_depend>
   <exec_depend>flex_fast_hinf</exec_depend>
+  <exec_depend>flex_chain</exec_depend>
+  <exec_depend>flex_analysis</exec_depend>
+  <exec_depend>flex_foxglove</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>trajectory_msgs</exec_depend>

@@ -14,7 +14,7 @@ data_files = [
     ('lib/' + package_name, ['scripts/run_stack.sh']),
 ]
 # Paths are relative to this file's folder (pip and colcon both run setup.py from there).
-config_files = sorted(glob('config/*.yaml') + glob('config/*.json'))
+config_files = sorted(glob('config/*.yaml'))
 if config_files:
     data_files.append(('share/' + package_name + '/config', config_files))
 
@@ -27,14 +27,12 @@ setup(
     zip_safe=True,
     maintainer='flexarm maintainers',
     maintainer_email='flexarm@example.com',
-    description='flexarm application layer: CLI, run script, deployments and experiments.',
+    description='Bringing the stack up: deployments, run script, stack config, Python API.',
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'flexarm = flex_bringup.cli:main',
             'composed_stack = flex_bringup.stack:main',
             'chained_stack = flex_bringup.chained:main',
-            'foxglove_bridge = flex_bringup.foxglove_bridge:main',
         ],
     },
 )

@@ -1,4 +1,4 @@
-"""Application layer of flexarm: CLI, run script, deployments, experiments.
+"""Bringing the stack up: the deployments, the run script, the stack config and the Python API.
 
 The Python API (:mod:`flex_bringup.api`) is re-exported here and imported on first use, so
 ``import flex_bringup`` stays cheap and imports no ROS: :func:`simulate`, :func:`run_stack`,
@@ -18,7 +18,7 @@ def __getattr__(name):
 
         value = getattr(api, _API[name])
     elif name == "Samples":
-        from .samples import Samples as value
+        from flex_chain.samples import Samples as value
     else:
         raise AttributeError(f"module 'flex_bringup' has no attribute {name!r}")
     globals()[name] = value

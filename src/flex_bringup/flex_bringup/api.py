@@ -4,17 +4,17 @@ Four calls cover what the ``flexarm`` commands do, and each returns data, not fi
 parse:
 
 * :func:`simulate` runs the closed loop offline (no ROS) and returns its
-  :class:`~flex_bringup.samples.Samples`;
+  :class:`~flex_chain.samples.Samples`;
 * :func:`run_stack` runs the ROS 2 stack through the run script (every node its own process
   in the ``separate`` deployment), records it, and returns the run's summary, bag path and
   samples (:class:`StackRun`);
-* :func:`load_bag` turns a recorded bag back into :class:`~flex_bringup.samples.Samples`;
+* :func:`load_bag` turns a recorded bag back into :class:`~flex_chain.samples.Samples`;
 * :func:`study` runs the study of the paper and returns ``study.json``'s content.
 
 ``flex_bringup`` re-exports :func:`simulate`, :func:`run_stack`, :func:`load_bag`,
-:class:`StackRun` and :class:`~flex_bringup.samples.Samples`, imported on first use so that
+:class:`StackRun` and :class:`~flex_chain.samples.Samples`, imported on first use so that
 ``import flex_bringup`` stays cheap and ROS-free; :func:`study` is ``flex_bringup.api.study``
-(``flex_bringup.study`` is the study's package) and is re-exported as ``run_study``. Nothing
+(``flex_analysis.study`` is the study's package) and is re-exported as ``run_study``. Nothing
 here imports rclpy until :func:`run_stack` or :func:`load_bag` needs it.
 
 Example (offline, a second of sim time)::
@@ -50,8 +50,8 @@ def simulate(controller: str = "snhc", gains: str = DEFAULT_GAINS, duration: flo
     """Run the closed loop offline (no ROS) and return every signal.
 
     The plant, trajectory and controllers are the objects the ROS nodes wrap
-    (:func:`flex_bringup.closed_loop.build_stack`), run in the lockstep stack's order by
-    :func:`flex_bringup.closed_loop.run_offline`: the same numbers as a lockstep run of the
+    (:func:`flex_chain.closed_loop.build_stack`), run in the lockstep stack's order by
+    :func:`flex_chain.closed_loop.run_offline`: the same numbers as a lockstep run of the
     stack.
 
     Parameters
@@ -67,7 +67,7 @@ def simulate(controller: str = "snhc", gains: str = DEFAULT_GAINS, duration: flo
     params : ArmParams or path, optional
         The arm: parameters, or an arm parameter YAML file (default: the paper's Table I).
     **stack_options
-        Passed to :func:`~flex_bringup.closed_loop.build_stack`: ``slow``, ``fast``
+        Passed to :func:`~flex_chain.closed_loop.build_stack`: ``slow``, ``fast``
         (ablations), ``feedback``, ``tracking_error_max``, ``substeps``, ``slow_options``,
         ``design_params``, ``trajectory``, ...
 
@@ -90,7 +90,7 @@ def simulate(controller: str = "snhc", gains: str = DEFAULT_GAINS, duration: flo
     >>> float(abs(s.theta_d - s.x[:, :2]).max()) < 0.01        # doctest: +SKIP
     True
     """
-    from .closed_loop import build_stack, run_offline
+    from flex_chain.closed_loop import build_stack, run_offline
 
     stack = build_stack(controller, gains, params=_params(params), **stack_options)
     return run_offline(stack, duration=duration, dt=dt)
@@ -111,7 +111,7 @@ class StackRun:
         The run's folder (``bag/``, ``summary.json``, ``samples.npz``, ``logs/``, ``env.sh``,
         and ``figures/`` if asked for).
     samples : Samples
-        The recording as :class:`~flex_bringup.samples.Samples` (what :func:`load_bag` of
+        The recording as :class:`~flex_chain.samples.Samples` (what :func:`load_bag` of
         ``bag`` gives).
     """
 
@@ -128,21 +128,24 @@ class StackRun:
 
 def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = "lockstep",
               duration: float = 6.0, *, deployment: str = "separate", out="out",
-              run_dir=None, params=None, control_period: float | None = None,
-              timeout: float | None = None, executor: str = "events",
-              domain: int | None = None, foxglove: int | None = None,
-              foxglove_host: str | None = None, figures: bool = False,
-              progress: bool = False) -> StackRun:
+              run_dir=None, force: bool = False, params=None, plant_params=None,
+              control_period: float | None = None, timeout: float | None = None,
+              executor: str = "events", rt_priority: int | None = None,
+              cpu: int | None = None, domain: int | None = None,
+              foxglove: int | None = None, foxglove_host: str | None = None,
+              figures: bool = False, progress: bool = False, on_start=None) -> StackRun:
     """Run the ROS 2 stack (as ``flexarm run`` does), record it and summarise it.
 
     The run script starts the recorder and the nodes (:mod:`flex_bringup.runner`), waits
-    for the plant to end the run, and stops everything; the bag is then read back and
-    summarised. No node outlives the call, also on an exception or Ctrl-C.
+    for the plant to end the run, and stops everything; the bag is then read back, held to
+    the plant's own account (:func:`flex_bringup.runs.check_bag_against_plant`) and
+    summarised into ``summary.json``. No node outlives the call, also on an exception or
+    Ctrl-C. ``flexarm run`` is a parser over this function.
 
     Parameters
     ----------
     controller : {'snhc', 'sclc'}
-    gains : {'paper', 'tuned'}
+    gains : {'paper', 'tuned', 'residual'}
     mode : {'lockstep', 'realtime'}
         Lockstep (the plant waits for every answer: the numbers of :func:`simulate`) or
         real time (a steady timer, late answers counted).
@@ -153,15 +156,22 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
     out : path
         Parent folder: the run goes to ``out/<date-time>/`` (``out/latest`` points to it).
     run_dir : path, optional
-        Write the run exactly here instead (must not exist or be empty).
+        Write the run exactly here instead (must not exist or be empty, unless ``force``).
+    force : bool
+        Replace a non-empty ``run_dir``.
     params : path, optional
-        Arm parameter YAML file (default: Table I).
+        Arm parameter YAML file of every node (default: Table I).
+    plant_params : path, optional
+        The arm the plant simulates when it differs from ``params`` (model error).
     control_period : float, optional
         [s] (default 1 ms).
     timeout : float, optional
         Wall-clock limit [s] (default 120 s + 50 s per sim second).
     executor : {'events', 'single'}
         rclpy executor of the nodes.
+    rt_priority, cpu : int, optional
+        SCHED_FIFO priority and CPU of the control loop (None: the defaults of
+        :func:`flex_bringup.config.realtime_defaults`).
     domain : int, optional
         ROS domain (default ``ROS_DOMAIN_ID`` if set, else a free one).
     foxglove : int, optional
@@ -172,6 +182,8 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         Also draw the paper-style figures into ``run_dir/figures`` (a few seconds).
     progress : bool
         The run script's log and the progress line on stderr.
+    on_start : callable, optional
+        ``on_start(run_dir)`` once the run's folder exists (the command prints it).
 
     Returns
     -------
@@ -184,10 +196,12 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
     flex_bringup.runner.RunError
         The run script failed (``code``: 1 a node died, 2 a bad argument, 124 timeout); the
         text names the log folder.
+    flex_bringup.runs.RunInputError
+        ``run_dir`` exists and is not empty, or ``plant_params`` has another mode count.
+    flex_plant_sim.params.ParamError
+        A bad arm parameter file (the message names the field).
     flex_msgs_util.params.ConfigError
         ``foxglove``: a port in use or a host that cannot be bound.
-    flex_bringup.cli_common.UserError
-        ``run_dir`` exists and is not empty.
     TypeError
         ``params`` is not a path.
     KeyboardInterrupt
@@ -202,46 +216,57 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
     import json
     import os
 
-    from . import runner
-    from .cli_run import check_bag_against_plant, prepare_run_dir, run_summary
-    from .foxglove_options import DEFAULT_HOST, check_endpoint
-    from .samples import bag_to_samples
+    from flex_analysis.recording import bag_to_samples
+    from flex_foxglove.options import DEFAULT_HOST, check_endpoint
+    from flex_plant_sim.params import ArmParams
 
-    if params is not None and not isinstance(params, str | os.PathLike):
-        raise TypeError(f"params: expected the path of an arm parameter YAML file (the nodes "
-                        f"read it), got {type(params).__name__}")
-    arm = _params(params)  # a bad file stops here, before any process starts
+    from . import runner
+    from .config import realtime_defaults
+    from .runs import check_bag_against_plant, domain_of, prepare_run_dir, run_summary
+    from .runs import plant_params as plant_arm
+
+    for name, value in (("params", params), ("plant_params", plant_params)):
+        if value is not None and not isinstance(value, str | os.PathLike):
+            raise TypeError(f"{name}: expected the path of an arm parameter YAML file (the "
+                            f"nodes read it), got {type(value).__name__}")
+    arm = _params(params) or ArmParams()  # a bad file stops here, before any process starts
+    plant = plant_arm(plant_params, arm)
     if foxglove is not None:
         check_endpoint(foxglove_host or DEFAULT_HOST, foxglove, port_field="foxglove",
                        host_field="foxglove_host")
-    folder = prepare_run_dir(str(out), None if run_dir is None else str(run_dir), False)
+    folder = prepare_run_dir(str(out), None if run_dir is None else str(run_dir), force)
+    if on_start is not None:
+        on_start(folder)
+    rate = 1.0 / (control_period or 1e-3)
+    config = {"controller": controller, "gains": gains, "mode": mode,
+              "deployment": deployment, "duration_s": float(duration),
+              "params_file": str(params or ""), "plant_params_file": str(plant_params or ""),
+              "executor": executor, "rate_hz": rate}
+    config["rt_priority"], config["cpu"] = realtime_defaults(mode, deployment, rt_priority,
+                                                             cpu)
     bag = runner.run_experiment(
         controller, gains, mode, duration, params, folder, deployment=deployment,
-        control_period=control_period, timeout=timeout, executor=executor, domain=domain,
-        progress=progress, foxglove=foxglove, foxglove_host=foxglove_host)
-    samples = bag_to_samples(bag, arm)
+        control_period=control_period, timeout=timeout, executor=executor,
+        rt_priority=rt_priority, cpu=cpu, domain=domain, progress=progress,
+        foxglove=foxglove, foxglove_host=foxglove_host, plant_params_file=plant_params)
+    samples = bag_to_samples(bag, plant)  # tips and energy of the arm that was simulated
     check_bag_against_plant(samples, folder)
     samples.to_npz(folder / "samples.npz")
     drawn = []
     if figures:
-        from .report import plot_figures
+        from flex_analysis.compare import plot_figures
 
         drawn = plot_figures({controller.upper(): samples}, folder / "figures")
-    config = {"controller": controller, "gains": gains, "mode": mode,
-              "deployment": deployment, "duration_s": float(duration),
-              "params_file": str(params or ""), "executor": executor}
-    env = folder / "env.sh"
-    if env.is_file():
-        for word in env.read_text().split():
-            if word.startswith("ROS_DOMAIN_ID="):
-                config["domain_id"] = int(word.split("=", 1)[1])
+    dom = domain_of(folder)
+    if dom is not None:
+        config["domain_id"] = dom
     summary = run_summary(samples, config, folder, drawn)
     (folder / "summary.json").write_text(json.dumps(summary, indent=2))
     return StackRun(summary=summary, bag=Path(bag), run_dir=folder, samples=samples)
 
 
 def load_bag(path, params=None):
-    """Read a recorded run back into :class:`~flex_bringup.samples.Samples`.
+    """Read a recorded run back into :class:`~flex_chain.samples.Samples`.
 
     Parameters
     ----------
@@ -268,7 +293,7 @@ def load_bag(path, params=None):
     >>> s.outcome                                               # doctest: +SKIP
     'finished'
     """
-    from .samples import bag_to_samples
+    from flex_analysis.recording import bag_to_samples
 
     path = Path(path)
     if path.is_dir() and not (path / "metadata.yaml").exists() and (path / "bag").is_dir():
@@ -313,7 +338,7 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     """
     import os
 
-    from .study import study as run
+    from flex_analysis.study import study as run
 
     return run(out_dir, quick=quick, jobs=jobs or os.cpu_count(), progress=progress,
                scheduler=scheduler, cache=cache, figures=figures)

@@ -4,8 +4,8 @@ The five node classes are built with ``chained=True``: they keep their parameter
 diagnostics and publishers but create no control-path subscriptions. One loop thread runs,
 per period, plant → reference → slow → fast → sum: the plant through its
 :class:`~flex_plant_sim.loop.PlantLoop`, the chain in ONE compiled call
-(:class:`flex_bringup.compiled_chain.CompiledChain`, the kernels the nodes' own ``step``
-methods run; the Python :class:`~flex_bringup.chain.ControlChain` over those methods when
+(:class:`flex_chain.compiled.CompiledChain`, the kernels the nodes' own ``step``
+methods run; the Python :class:`~flex_chain.chain.ControlChain` over those methods when
 numba is missing), so the command answering state k is applied over period k, as in
 lockstep. The loop only queues what it computed: one *record* per period (the states, the
 reference, ū, u_f, u).
@@ -43,14 +43,14 @@ import time
 import numpy as np
 import rclpy
 
+from flex_chain import kernels_layout as _L
+from flex_chain.chain import ChainFault, ControlChain
 from flex_msgs_util.bag.cdr import serialize
 from flex_msgs_util.msgs import get_message_class
 from flex_msgs_util.names import NODES, RECORDER
 from flex_msgs_util.node import apply_realtime, make_executor, one_line
 from flex_msgs_util.stats import DurationStats
 
-from . import chain_kernels_layout as _L
-from .chain import ChainFault, ControlChain
 from .stack import build_nodes, process_main, settle_recorder
 
 __all__ = ["REALTIME_PUBLISH_RATE", "REALTIME_PUBLISH_RATE_FIFO", "ChainedStack", "main",
@@ -136,7 +136,7 @@ class ChainedStack:
         self.recorder = nodes.get(RECORDER)
         self.compiled = False
         try:
-            from .compiled_chain import CompiledChain
+            from flex_chain.compiled import CompiledChain
 
             self.chain = CompiledChain(lambda: traj.trajectory, slow.controller,
                                        fast.controller, summer.summer, plant.model.m,
@@ -493,7 +493,7 @@ class _Ring:
     # ------------------------------------------------------------------ the loop thread
     def run(self, stack) -> None:
         """Run the kernel for the whole run, then end the plant loop (the loop thread)."""
-        from .compiled_chain import kernels
+        from flex_chain.compiled import kernels
 
         plant = stack.plant
         loop, sim = plant.loop, plant.sim
@@ -555,7 +555,7 @@ class _Ring:
             loop.stop(t_end)
             return
         if end == _L.END_CHAIN:
-            from .compiled_chain import fault
+            from flex_chain.compiled import fault
 
             exc = fault(code, stack.chain.arrays, x, plant.model.m, k * stack.chain.dt,
                         stack.chain.dt, env, stack.chain.summer, self.SR[row])

@@ -46,7 +46,7 @@ def node_classes() -> dict:
 def documented_classes() -> dict:
     """:func:`node_classes` and the tools beside the stack (the Foxglove bridge): every node
     of ``config/stack.yaml`` and of the parameter tables."""
-    from .foxglove_bridge import FoxgloveBridge
+    from flex_foxglove.bridge import FoxgloveBridge
 
     return {**node_classes(), "foxglove_bridge": FoxgloveBridge}
 

@@ -3,7 +3,7 @@
 :func:`build_nodes` creates the five node classes (and optionally the recorder) on one
 context with a run's parameters (:func:`flex_bringup.config.run_overrides`);
 :func:`run_in_process` spins them on one executor until the plant's run ends and returns
-the run's :class:`flex_bringup.samples.Samples`, assembled from the nodes' histories by
+the run's :class:`flex_chain.samples.Samples`, assembled from the nodes' histories by
 stamp. :func:`main` is the ``composed_stack`` executable: the same five nodes in one
 process, configured by ``--ros-args --params-file`` like the separate executables.
 """
@@ -21,11 +21,11 @@ import rclpy
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from flex_chain.samples import Samples
 from flex_msgs_util.names import NODES, RECORDER
 from flex_msgs_util.node import CONFIG_ERRORS, EXIT, make_executor, one_line
 
 from .config import node_classes, run_overrides
-from .samples import Samples
 
 __all__ = ["build_nodes", "main", "run_in_process", "samples_from_nodes", "settle_recorder"]
 

@@ -22,7 +22,7 @@
 #             every node still publishing its topics (ros2_control style).
 # The recorder (bag DIR/bag, sim-time log times) is its own process, except in `chained`:
 # there it runs inside the loop's process and writes every period from the loop's records.
-# --foxglove PORT adds the Foxglove bridge (flex_bringup foxglove_bridge), also its own
+# --foxglove PORT adds the Foxglove bridge (flex_foxglove foxglove_bridge), also its own
 # process, started before the nodes (a client can connect before state 0) and stopped with
 # them: every topic live on ws://HOST:PORT (HOST default 127.0.0.1; PORT 0 = any free
 # port, the log says which). A port in use or a host that cannot be bound is refused before
@@ -150,7 +150,7 @@ mkdir -p "$logs/ros"
 
 python="$ROOT/.venv/bin/python"
 [[ -x "$python" ]] || python="$(command -v python3)"
-if [[ -n "$foxglove_port" ]] && ! fx_err="$("$python" -m flex_bringup.foxglove_options \
+if [[ -n "$foxglove_port" ]] && ! fx_err="$("$python" -m flex_foxglove.options \
         "$foxglove_host" "$foxglove_port" 2>&1)"; then
     die "$(printf '%s' "$fx_err" | tail -n 1 | sed 's/^error: //')"
 fi
@@ -343,7 +343,7 @@ if (( record )) && [[ "$deployment" != chained ]]; then
     wait_ready recorder recorder "recording to"
 fi
 if [[ -n "$foxglove_port" ]]; then
-    start_node foxglove_bridge flex_bringup foxglove_bridge flex_bringup.foxglove_bridge
+    start_node foxglove_bridge flex_foxglove foxglove_bridge flex_foxglove.bridge
     wait_ready foxglove_bridge foxglove_bridge "listening on"
     log "foxglove: $(grep -o 'listening on ws://[^ ]*' "$logs/foxglove_bridge.log" | head -n 1)"
 fi

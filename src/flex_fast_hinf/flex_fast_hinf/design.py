@@ -242,7 +242,7 @@ class LQRWeights:
     """LQR weights of the SCLC fast design: Q = diag(q_pos I4, q_vel I4), R = r I2.
 
     Chosen by us (the paper gives no numbers) with the linearised sampled-data loop of
-    :func:`flex_bringup.closed_loop.loop_spectral_radius` on the 2-mode plant: with
+    :func:`flex_chain.closed_loop.loop_spectral_radius` on the 2-mode plant: with
     q_vel = 0.01 a joint mode near 800 rad/s is unstable at θ2 = 0.5 rad (spectral radius
     1.018 per 1 ms step); q_vel = 1 gives 0.99943 at θ2 = 0 and 0.5 (the slowest mode is
     the slow loop's, ~4 rad/s). Smaller r (cheaper torque) destabilises it again.

@@ -146,7 +146,7 @@ else:  # pragma: no cover - numba is a pinned dependency
 AVAILABLE = _compiled is not None
 
 #: The compiled kernel itself (a numba dispatcher): the controllers call it through
-#: :func:`fast_step`, the compiled control chain of flex_bringup from compiled code.
+#: :func:`fast_step`, the compiled control chain of flex_chain from compiled code.
 fast_step_kernel = _compiled
 
 

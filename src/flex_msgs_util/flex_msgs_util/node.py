@@ -417,7 +417,7 @@ class FlexNode(Node):
 
     PARAMS: tuple = ()
     #: Chained deployment: the node's control-path subscriptions are not created; a loop
-    #: calls its core and hands it the results to publish (see flex_bringup.chain).
+    #: calls its core and hands it the results to publish (see flex_chain.chain).
     chained = False
 
     @classmethod

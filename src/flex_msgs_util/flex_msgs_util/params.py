@@ -20,6 +20,8 @@ import dataclasses
 import math
 from collections.abc import Sequence
 
+from .errors import ConfigError, _show, check_choice
+
 __all__ = [
     "ConfigError",
     "ParamSpec",
@@ -29,29 +31,6 @@ __all__ = [
 ]
 
 _KINDS = ("bool", "int", "double", "string", "double[]", "string[]")
-
-
-class ConfigError(ValueError):
-    """A parameter or option is invalid; the text names it, what is expected and the value."""
-
-
-def _show(value) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, float):
-        return f"{value:g}"
-    return repr(value)
-
-
-def check_choice(field: str, value, choices: Sequence[str]):
-    """Return ``value`` if it is one of ``choices``, else raise :class:`ConfigError`.
-
-    The message reads ``<field>: expected one of 'a', 'b'; got 'c'``.
-    """
-    if value not in choices:
-        listed = ", ".join(repr(c) for c in choices)
-        raise ConfigError(f"{field}: expected one of {listed}; got {_show(value)}")
-    return value
 
 
 def _kind_of(default) -> str:

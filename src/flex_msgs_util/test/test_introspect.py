@@ -45,12 +45,12 @@ HINT = "is the stack running there? (set ROS_DOMAIN_ID or pass --domain-id)"
 
 
 def _cli_ros():
-    """``flex_bringup.cli_ros`` (flex_bringup is not installed in the venv: use src/)."""
+    """``flex_cli.ros`` (flex_cli may not be installed: use src/)."""
     try:
-        from flex_bringup import cli_ros
+        from flex_cli import ros as cli_ros
     except ImportError:
-        sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "flex_bringup"))
-        from flex_bringup import cli_ros
+        sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "flex_cli"))
+        from flex_cli import ros as cli_ros
     return cli_ros
 
 

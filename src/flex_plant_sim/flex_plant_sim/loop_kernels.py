@@ -1,6 +1,6 @@
 """Compiled plant-loop rules (numba): the motor limits and the envelope's verdicts.
 
-The compiled offline loop of ``flex_bringup`` steps the plant with these in place of
+The compiled offline loop of ``flex_chain`` steps the plant with these in place of
 :meth:`flex_plant_sim.loop.PlantLoop.limit` and :class:`flex_plant_sim.envelope.Envelope`,
 which stay the reference (and build the messages: a kernel only says *whether* a value
 leaves the envelope, the Python side then says *why*, with the same text as every other

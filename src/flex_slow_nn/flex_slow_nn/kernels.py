@@ -188,7 +188,7 @@ else:  # pragma: no cover - numba is a pinned dependency
 AVAILABLE = _step_compiled is not None
 
 #: The compiled kernels themselves (numba dispatchers): the controllers below call them from
-#: Python, and the compiled control chain of flex_bringup calls them from compiled code.
+#: Python, and the compiled control chain of flex_chain calls them from compiled code.
 nn_step_kernel = _step_compiled
 ct_torque_kernel = _ct_compiled
 sq_norms_kernel = _sq_compiled

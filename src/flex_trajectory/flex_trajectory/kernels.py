@@ -1,7 +1,7 @@
 """Compiled reference samples (numba): the quintic and a *trajectory program*.
 
 :meth:`flex_trajectory.core.QuinticTrajectory.sample` runs :func:`quintic_into` when numba
-works, and the compiled control chain of ``flex_bringup`` calls the same kernel through
+works, and the compiled control chain of ``flex_chain`` calls the same kernel through
 :func:`sample_program`, so every deployment samples the very same floats (numba's ``s**3``
 is not CPython's ``pow``: they differ in the last bit for about a quarter of all ``s``).
 The numpy expressions of :mod:`flex_trajectory.core` stay the reference (tests hold the
@@ -15,7 +15,7 @@ without calling back into Python (layouts, ``n`` joints):
     (:class:`~flex_trajectory.core.QuinticTrajectory`).
 ``[1, n, trials, t_move, t_hold, θ0 (n), θf (n), Δ_go (n), Δ_back (n)]``
     Go and return, repeated: each trial moves θ0 → θf in ``t_move``, holds ``t_hold``,
-    moves back and holds again (``flex_bringup.study.trajectories.RepeatedTrajectory``).
+    moves back and holds again (``flex_analysis.study.trajectories.RepeatedTrajectory``).
 ``[2, n, rows, pos (rows × n), vel (rows × n), acc (rows × n)]``
     A table: row ``k`` is the sample of period ``k`` (any other reference, sampled once in
     Python).

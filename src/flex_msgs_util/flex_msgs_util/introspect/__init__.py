@@ -1,7 +1,7 @@
 """Inspect a running stack like the ``ros2`` CLI: topics, nodes and parameters.
 
 ``ros2cli`` cannot be installed in this environment, so these functions (and the
-``flexarm topic|node|param`` commands built on them, :mod:`flex_bringup.cli_ros`) are the
+``flexarm topic|node|param`` commands built on them, :mod:`flex_cli.ros`) are the
 window into a live graph. They use rclpy's graph API and the standard parameter services
 (``rcl_interfaces/srv/ListParameters``, ``DescribeParameters``, ``GetParameters``,
 ``SetParameters`` through :class:`rclpy.parameter_client.AsyncParameterClient`).

@@ -1,0 +1,79 @@
+"""A recorded run read back as :class:`~flex_chain.samples.Samples` (the ROS side of the
+analysis: it decodes the bag's messages with their ROS types)."""
+
+from __future__ import annotations
+
+import math
+
+from flex_chain.samples import Samples
+from flex_msgs_util.names import JOINTS
+
+__all__ = ["bag_to_samples"]
+
+
+def bag_to_samples(bag_dir, params=None) -> Samples:
+    """Rebuild the samples of a run from its bag.
+
+    Rows are the distinct ``joint_states`` stamps in increasing order (a resent state counts
+    once): ``x`` by joint name, ``u_applied`` the rotor efforts; ``u_bar``, ``u_f``, ``u`` the
+    torque messages stamped like the state (NaN where missing); ``theta_d``/``theta_d_dot``
+    the reference with the same stamp (NaN where missing). ``tip``, ``tip_deflection`` and
+    ``energy`` are computed from ``x`` with the arm model of ``params`` (default Table I).
+    The outcome and cause come from the plant's last diagnostics.
+    """
+    from flex_msgs_util.bag import BagReader
+    from flex_msgs_util.msgs import stamp_to_ns, unpack_by_name
+    from flex_plant_sim.interface import state_vector_from_msg
+    from flex_plant_sim.model import ArmModel
+    from flex_plant_sim.params import ArmParams
+
+    reader = BagReader(bag_dir)
+    present = {t.name for t in reader.topics()}
+    torque_topics = ("/slow_torque", "/fast_torque", "/torque_cmd")
+    wanted = [t for t in ("/joint_states", "/reference", "/diagnostics", *torque_topics)
+              if t in present]
+    states, applied, refs, torques = {}, {}, {}, {t: {} for t in torque_topics}
+    modes, last_plant = None, None
+    for name, msg, _ in reader.decoded_messages(wanted):
+        if name == "/diagnostics":
+            for st in msg.status:
+                if st.name == "plant":
+                    last_plant = st
+            continue
+        stamp = stamp_to_ns(msg.header.stamp)
+        if name == "/joint_states":
+            if modes is None:
+                modes = sum(1 for n in msg.name if n.startswith("link1_mode"))
+            if stamp not in states:
+                states[stamp] = state_vector_from_msg(msg, modes)
+                applied[stamp] = unpack_by_name(msg, [f"{j}_rotor" for j in JOINTS], "effort")
+        elif name == "/reference":
+            idx = [list(msg.joint_names).index(j) for j in JOINTS]
+            p = msg.points[0]
+            refs[stamp] = ([p.positions[i] for i in idx], [p.velocities[i] for i in idx])
+        else:
+            torques[name].setdefault(stamp, unpack_by_name(msg, JOINTS, "effort"))
+    stamps = sorted(states)
+    nan2 = [math.nan, math.nan]
+    rows = {"stamps_ns": stamps, "t": [s * 1e-9 for s in stamps],
+            "x": [states[s] for s in stamps], "u_applied": [applied[s] for s in stamps],
+            "theta_d": [refs.get(s, (nan2, nan2))[0] for s in stamps],
+            "theta_d_dot": [refs.get(s, (nan2, nan2))[1] for s in stamps]}
+    for key, topic in zip(("u_bar", "u_f", "u"), torque_topics, strict=True):
+        rows[key] = [torques[topic].get(s, nan2) for s in stamps]
+    modes = modes or 2
+    params = params if params is not None else ArmParams(modes=modes)
+    outcome, cause, t_event, values = "finished", "", math.nan, {}
+    if last_plant is not None:
+        values = {kv.key: kv.value for kv in last_plant.values}
+        outcome = values.get("outcome", outcome)
+        cause = values.get("cause", "")
+        try:
+            t_event = float(values.get("t_event_s", "nan"))
+        except ValueError:
+            pass
+    if outcome in ("waiting", "running"):
+        outcome, cause = "stopped", "the recording ends before the run did"
+    return Samples.from_rows(rows, modes, model=ArmModel(params), outcome=outcome,
+                             cause=cause, t_event_s=t_event,
+                             meta={"source": str(bag_dir), "plant": values})

@@ -1,0 +1,25 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>flex_bench</name>
+  <version>0.1.0</version>
+  <description>The benchmarks of the stack: transport floor, offline, lockstep and real time of every deployment, CPU per process, the Foxglove bridge's cost, the soak.</description>
+  <maintainer email="flexarm@example.com">flexarm maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>flex_msgs_util</exec_depend>
+  <exec_depend>flex_plant_sim</exec_depend>
+  <exec_depend>flex_slow_nn</exec_depend>
+  <exec_depend>flex_chain</exec_depend>
+  <exec_depend>flex_foxglove</exec_depend>
+  <exec_depend>flex_bringup</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,115 @@
+"""Generated files stay in sync with the node schemas; a run's parameters load in the nodes."""
+
+from pathlib import Path
+
+import pytest
+
+from flex_bringup.config import interfaces_md, node_classes, run_overrides, stack_yaml
+
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def test_stack_yaml_is_generated_from_the_schemas():
+    shipped = (ROOT / "src" / "flex_bringup" / "config" / "stack.yaml").read_text()
+    assert shipped == stack_yaml(), ("config/stack.yaml is stale: run python -m "
+                                     "flex_bringup.config --stack-yaml > "
+                                     "src/flex_bringup/config/stack.yaml")
+
+
+def test_interfaces_doc_is_generated_from_the_schemas():
+    shipped = (ROOT / "docs" / "interfaces.md").read_text()
+    assert shipped == interfaces_md(), ("docs/interfaces.md is stale: run python -m "
+                                        "flex_bringup.config --docs docs/interfaces.md")
+
+
+def test_every_parameter_of_every_node_is_in_stack_yaml_with_its_default():
+    import yaml
+
+    data = yaml.safe_load(stack_yaml())
+    for name, cls in node_classes().items():
+        section = data[f"/**/{name}"]["ros__parameters"]
+        for spec in cls.param_specs():
+            assert spec.name in section, (name, spec.name)
+            assert section[spec.name] == spec.default, (name, spec.name)
+
+
+def test_run_overrides_refuse_bad_choices_with_the_option_name():
+    with pytest.raises(ValueError, match="controller: expected one of 'snhc', 'sclc'"):
+        run_overrides(controller="pid")
+    with pytest.raises(ValueError, match="deployment"):
+        run_overrides(deployment="cloud")
+
+
+def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypatch):
+    """Like ros2_control_node's thread (priority 50), only where one loop is the stack."""
+    import os
+
+    from flex_bringup.config import REALTIME_PRIORITY, realtime_defaults
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    assert REALTIME_PRIORITY == 50
+    assert realtime_defaults("realtime", "chained") == (50, 1)
+    for mode, dep in (("lockstep", "chained"), ("realtime", "separate"),
+                      ("realtime", "composed"), ("lockstep", "separate")):
+        assert realtime_defaults(mode, dep) == (0, -1), (mode, dep)
+    assert realtime_defaults("realtime", "chained", 0) == (0, -1)  # off: no pinning either
+    assert realtime_defaults("realtime", "chained", 20, -1) == (20, -1)
+    assert realtime_defaults("realtime", "separate", 30, 0) == (30, 0)  # as asked
+    # what the nodes get: the loop's priority and CPU in every node that answers it
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, deployment="chained",
+                       recorder="recorder", bag="/tmp/b")
+    assert ov["plant"]["rt_priority"] == 50 and ov["plant"]["cpu"] == 1
+    # the chained recorder lives in the loop's process: no `cpu` (it would pin them all);
+    # a recorder process of its own gets the next CPU
+    assert "cpu" not in ov["recorder"]
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b",
+                       rt_priority=10, cpu=1)
+    assert ov["recorder"]["cpu"] == 0
+    assert "rt_priority" not in run_overrides("snhc", "tuned", "realtime", 1.0)["plant"]
+    monkeypatch.setattr(os, "cpu_count", lambda: 1)
+    assert realtime_defaults("realtime", "chained") == (50, -1)  # one CPU: nothing to pin
+    with pytest.raises(ValueError, match=r"rt_priority: expected 0..99"):
+        realtime_defaults("realtime", "chained", 100)
+    with pytest.raises(ValueError, match=r"cpu: expected a CPU number or -1"):
+        realtime_defaults("realtime", "chained", 50, -3)
+
+
+def test_run_options_refuse_a_bad_priority_or_cpu_with_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    from flex_cli.run import cpu_arg, rt_priority_arg
+
+    assert rt_priority_arg("0") == 0 and rt_priority_arg("99") == 99 and cpu_arg("-1") == -1
+    for bad in ("100", "-1", "x"):
+        with pytest.raises(Exception, match="expected a SCHED_FIFO priority 0..99"):
+            rt_priority_arg(bad)
+    r = subprocess.run([sys.executable, "-m", "flex_cli.main", "run", "--cpu", "-2",
+                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--cpu: expected a CPU number or -1 (any)" in r.stderr
+    assert "Traceback" not in r.stderr and not any(tmp_path.iterdir())
+    script = ROOT / "src/flex_bringup/scripts/run_stack.sh"
+    r = subprocess.run(["bash", str(script), "--rt-priority", "120", "--out",
+                        str(tmp_path / "run")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--rt-priority: expected 0..99 or auto" in r.stderr
+
+
+@pytest.mark.ros
+def test_a_runs_parameters_load_into_every_node(ros_context):
+    """Every value the run script writes passes the node's own schema."""
+    from rclpy.parameter import Parameter
+
+    ov = run_overrides("snhc", "paper", "realtime", 2.0, recorder="recorder", bag="/tmp/x")
+    classes = node_classes()
+    for name in ("trajectory", "torque_summer"):
+        node = classes[name](context=ros_context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in ov[name].items()])
+        try:
+            assert node.p("mode") == "realtime"
+        finally:
+            node.destroy_node()
+    plant_specs = {s.name for s in classes["plant"].param_specs()} | {"use_sim_time"}
+    for name in ("plant", "slow_controller", "fast_controller"):
+        specs = {s.name for s in classes[name].param_specs()} | {"use_sim_time"}
+        assert set(ov[name]) <= specs, (name, set(ov[name]) - specs)
+    assert ov["plant"]["duration"] == 2.0 and "duration" in plant_specs

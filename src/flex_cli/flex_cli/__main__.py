@@ -1,0 +1,7 @@
+"""``python -m flex_cli``: the ``flexarm`` command."""
+
+import sys
+
+from .main import main
+
+sys.exit(main())

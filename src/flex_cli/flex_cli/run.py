@@ -1,0 +1,144 @@
+"""``flexarm run``: the whole stack, recorded, summarised and plotted."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+from flex_foxglove.options import add_foxglove_options, checked
+from flex_msgs_util.names import DEFAULT_GAINS, DEPLOYMENTS, EXECUTORS, GAIN_SETS, MODES
+
+from .common import UserError, add_common, note, subparser
+
+__all__ = ["add_commands", "cpu_arg", "duration_arg", "rate_arg", "rt_priority_arg"]
+
+MAX_DURATION_S = 1e5
+#: Control rates ``--rate`` accepts [Hz]: the ``control_period`` range [1e-5, 1] s.
+RATE_RANGE_HZ = (1.0, 1e5)
+
+
+def duration_arg(text: str) -> float:
+    """argparse type: a finite duration in (0, 1e5] s."""
+    import argparse
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected seconds, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"expected a duration in (0, {MAX_DURATION_S:g}] s, got {text!r}")
+    return value
+
+
+def rate_arg(text: str) -> float:
+    """argparse type: a control rate [Hz] in :data:`RATE_RANGE_HZ` (control_period = 1/HZ)."""
+    import argparse
+
+    lo, hi = RATE_RANGE_HZ
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise argparse.ArgumentTypeError(
+            f"expected a control rate in [{lo:g}, {hi:g}] Hz (the control period is 1/HZ), "
+            f"got {text!r}")
+    return value
+
+
+def rt_priority_arg(text: str) -> int:
+    """argparse type: a SCHED_FIFO priority 0..99 (0 = normal scheduling)."""
+    import argparse
+
+    if not (text.strip().isdigit() and 0 <= int(text) <= 99):
+        raise argparse.ArgumentTypeError(
+            f"expected a SCHED_FIFO priority 0..99 (0 = normal scheduling), got {text!r}")
+    return int(text)
+
+
+def cpu_arg(text: str) -> int:
+    """argparse type: a CPU number, or -1 for any CPU."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        value = -2
+    if value < -1:
+        raise argparse.ArgumentTypeError(f"expected a CPU number or -1 (any), got {text!r}")
+    return value
+
+
+def cmd_run(a) -> int:
+    """``flexarm run``: :func:`flex_bringup.api.run_stack` with the command's options, then
+    the summary on stdout and the exit code of the outcome."""
+    from flex_bringup import runner
+    from flex_bringup.api import run_stack
+    from flex_bringup.runs import exit_code, format_summary
+
+    foxglove = checked(a)  # a port in use, a bad host: one line (exit 2)
+    if foxglove is not None:
+        note(a, f"flexarm run: Foxglove bridge on ws://{foxglove[1]}:{foxglove[0]} (open "
+             "Foxglove on it; layout src/flex_foxglove/config/foxglove_layout.json)")
+    t0 = time.monotonic()
+    try:
+        run = run_stack(
+            a.controller, a.gains, a.mode, a.duration, deployment=a.deployment, out=a.out,
+            run_dir=a.run_dir, force=a.force, params=a.params, plant_params=a.plant_params,
+            control_period=1.0 / a.rate, timeout=a.timeout, executor=a.executor,
+            rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet,
+            foxglove=None if foxglove is None else foxglove[0],
+            foxglove_host=None if foxglove is None else foxglove[1], figures=True,
+            on_start=lambda d: note(a, f"flexarm run: {d}"))
+    except runner.RunError as exc:
+        raise UserError(str(exc), exc.code) from None
+    note(a, f"flexarm run: done in {time.monotonic() - t0:.1f} s")
+    print(json.dumps(run.summary, indent=2) if a.json else format_summary(run.summary))
+    return exit_code(run.outcome)
+
+
+def add_commands(sub) -> None:
+    """Register ``run``."""
+    p = subparser(sub, "run", "run the whole ROS 2 stack, record every topic, summarise, "
+                  "plot")
+    p.add_argument("--controller", choices=["snhc", "sclc"], default="snhc",
+                   help="SNHC (NN + H∞) or SCLC (computed torque + LQR)")
+    p.add_argument("--gains", choices=GAIN_SETS, default=DEFAULT_GAINS,
+                   help="controller parameter set (README: 'paper', 'tuned', 'residual')")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="timing mode")
+    p.add_argument("--deployment", choices=DEPLOYMENTS, default="separate",
+                   help="process per node, all in one process, or one chained loop")
+    p.add_argument("--duration", type=duration_arg, default=6.0, metavar="S",
+                   help="sim time of the run [s]")
+    p.add_argument("--rate", type=rate_arg, default=1000.0, metavar="HZ",
+                   help="control rate [Hz]: the control period is 1/HZ (the rates of "
+                        "'flexarm bench': 250, 500, 1000, 5000)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="arm parameter YAML of every node (default: the paper's Table I)")
+    p.add_argument("--plant-params", metavar="FILE", default=None,
+                   help="the arm the plant simulates, when it differs from the one the "
+                        "controllers are designed on (--params): payload, k_s, EI, friction "
+                        "(default: the same arm)")
+    p.add_argument("--out", default="out", metavar="DIR",
+                   help="parent folder: the run goes to DIR/<date-time>/, DIR/latest points "
+                        "to it")
+    p.add_argument("--run-dir", default=None, metavar="DIR",
+                   help="write the run exactly here instead (must be empty unless --force)")
+    p.add_argument("--force", action="store_true", help="replace a non-empty --run-dir")
+    p.add_argument("--timeout", type=duration_arg, default=None, metavar="S",
+                   help="wall-clock limit of the run (default 120 s + 50 s per sim second)")
+    p.add_argument("--executor", choices=EXECUTORS, default="events",
+                   help="rclpy executor of the nodes")
+    p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
+                   help="SCHED_FIFO priority 0..99 of the control loop (0 = normal; "
+                        "default: 50 for --deployment chained --mode realtime, as "
+                        "ros2_control_node's thread, else 0; refused without CAP_SYS_NICE: "
+                        "a warning in the log)")
+    p.add_argument("--cpu", type=cpu_arg, default=None, metavar="K",
+                   help="pin the control loop to CPU K (-1 = any; default: the last CPU "
+                        "when the loop gets a SCHED_FIFO priority by default, else any)")
+    add_foxglove_options(p, "every topic of the run, live,")
+    add_common(p)
+    p.set_defaults(func=cmd_run)
