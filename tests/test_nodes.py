@@ -388,7 +388,8 @@ def test_fast_controller_matches_state_and_slow_torque_by_stamp(ros_context, har
 
 def test_trajectory_answers_each_state_at_its_stamp(ros_context, harness):
     """State-driven: one reference per state, sampled at the state's stamp (never the wall
-    clock); the plant's resend republishes the same reference."""
+    clock) from the motion's origin, the first state; the motion starts at the measured
+    posture; the plant's resend republishes the same reference."""
     executor, io, add = harness
     traj = add(TrajectoryNode(context=ros_context, keep_history=True,
                               parameter_overrides=_params(**{"source.joint_states": "io"})))
@@ -404,7 +405,10 @@ def test_trajectory_answers_each_state_at_its_stamp(ros_context, harness):
     assert [stamp_to_ns(m.header.stamp) for m in out] == [0, 1234 * PERIOD_NS,
                                                           1234 * PERIOD_NS, 2000 * PERIOD_NS]
     assert len(traj.history) == 3 and traj.counts["duplicates"] == 1
-    want = QuinticTrajectory.paper_scenario().sample(1234 * 0.001)  # t = k * dt exactly
+    theta0 = [0.1, 0.2]  # _state_msg's posture: the first reference is exactly it
+    assert list(out[0].points[0].positions) == theta0
+    paper = QuinticTrajectory.paper_scenario()
+    want = QuinticTrajectory(theta0, paper.thetaf, paper.duration).sample(1234 * 0.001)
     assert list(out[1].joint_names) == ["joint1", "joint2"]
     assert list(out[1].points[0].positions) == want.pos.tolist()
     assert list(out[1].points[0].accelerations) == want.acc.tolist()
@@ -441,9 +445,11 @@ def test_a_bad_parameter_value_is_refused_with_its_name(ros_context):
         TrajectoryNode(context=ros_context, parameter_overrides=_params(mode="fast"))
     node = TrajectoryNode(context=ros_context, parameter_overrides=_params(duration_s=3))
     try:  # an integer where a double is declared is accepted (YAML writes 3 for 3.0)
-        assert node.p("duration_s") == 3.0 and node.trajectory.duration == 3.0
-        r = node.set_parameters([Parameter("theta0", value=[0.0])])[0]
-        assert not r.successful and "theta0" in r.reason
+        assert node.p("duration_s") == 3.0
+        node.begin(0, [0.0, 0.0])
+        assert node.trajectory.duration == 3.0
+        r = node.set_parameters([Parameter("thetaf", value=[0.0])])[0]
+        assert not r.successful and "thetaf" in r.reason
     finally:
         node.destroy_node()
 

@@ -301,7 +301,8 @@ def test_run_script_lockstep_records_every_topic(tmp_path):
     steps, resends = int(m.group(1)), int(m.group(2))
     assert steps == 300
     pids = _pids(out)
-    assert set(pids) == {"recorder", "trajectory", "slow_controller", "fast_controller",
+    assert set(pids) == {"recorder", "lifecycle_manager", "trajectory", "slow_controller",
+                         "fast_controller",
                          "torque_summer", "plant"}
     assert all(_gone(p) for p in pids.values())
     assert "ROS_DOMAIN_ID=" in (out / "env.sh").read_text()
@@ -410,7 +411,8 @@ def test_flexarm_run_sigterm_stops_every_node_and_finalises_the_bag(tmp_path):
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=60) == 130
         pids = _pids(run_dir)
-        assert len(pids) == 6 and all(_gone(p) for p in pids.values()), pids
+        # the recorder, the lifecycle manager, the four managed nodes and the plant
+        assert len(pids) == 7 and all(_gone(p) for p in pids.values()), pids
         from mcap.reader import make_reader
 
         from flex_msgs_util.bag import BagReader

@@ -206,8 +206,10 @@ def test_trajectory_rejects_malformed_state_bytes(ros_context, harness):
     state_pub.publish(good)
     assert spin_until(executor, lambda: len(out) == 1)
     assert traj.rejected == len(bad) and len(traj.history) == 1
-    assert list(out[0].points[0].positions) == QuinticTrajectory.paper_scenario().sample(
-        3 * 0.001).pos.tolist()
+    # the first good state starts the motion: its reference is the measured posture
+    assert list(out[0].points[0].positions) == list(_state(3 * PERIOD_NS).position[0:2])
+    assert list(out[0].points[0].velocities) == [0.0, 0.0]
+    assert traj.origin_ns == 3 * PERIOD_NS
 
 
 @pytest.mark.parametrize("slot", ["state", "reference"])

@@ -31,6 +31,7 @@ ENTRY_POINTS = {
     "flex_bringup": {
         "composed_stack": "flex_bringup.stack:main",
         "chained_stack": "flex_bringup.chained:main",
+        "lifecycle_manager": "flex_bringup.lifecycle_manager:main",
     },
     "flex_bench": {},
     "flex_cli": {"flexarm": "flex_cli.main:main"},

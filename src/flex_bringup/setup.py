@@ -33,6 +33,7 @@ setup(
         'console_scripts': [
             'composed_stack = flex_bringup.stack:main',
             'chained_stack = flex_bringup.chained:main',
+            'lifecycle_manager = flex_bringup.lifecycle_manager:main',
         ],
     },
 )

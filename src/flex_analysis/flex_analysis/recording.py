@@ -15,11 +15,14 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     """Rebuild the samples of a run from its bag.
 
     Rows are the distinct ``joint_states`` stamps in increasing order (a resent state counts
-    once): ``x`` by joint name, ``u_applied`` the rotor efforts; ``u_bar``, ``u_f``, ``u`` the
-    torque messages stamped like the state (NaN where missing); ``theta_d``/``theta_d_dot``
-    the reference with the same stamp (NaN where missing). ``tip``, ``tip_deflection`` and
+    once), from the first one answered with a reference (the motion's start; ``t`` counts
+    from it, whatever clock stamped the states): ``x`` by joint name, ``u_applied`` the
+    rotor efforts; ``u_bar``, ``u_f``, ``u`` the torque messages stamped like the state
+    (NaN where missing); ``theta_d``/``theta_d_dot`` the reference with the same stamp (NaN
+    where missing). ``tip``, ``tip_deflection`` and
     ``energy`` are computed from ``x`` with the arm model of ``params`` (default Table I).
-    The outcome and cause come from the plant's last diagnostics.
+    The outcome and cause come from the plant's last diagnostics (an external arm's run:
+    the lifecycle manager's).
     """
     from flex_msgs_util.bag import BagReader
     from flex_msgs_util.msgs import stamp_to_ns, unpack_by_name
@@ -33,12 +36,14 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     wanted = [t for t in ("/joint_states", "/reference", "/diagnostics", *torque_topics)
               if t in present]
     states, applied, refs, torques = {}, {}, {}, {t: {} for t in torque_topics}
-    modes, last_plant = None, None
+    modes, last_plant, last_manager = None, None, None
     for name, msg, _ in reader.decoded_messages(wanted):
         if name == "/diagnostics":
             for st in msg.status:
                 if st.name == "plant":
                     last_plant = st
+                elif st.name == "lifecycle_manager" and st.message.startswith("external"):
+                    last_manager = st  # an external arm's run: the manager's account
             continue
         stamp = stamp_to_ns(msg.header.stamp)
         if name == "/joint_states":
@@ -54,8 +59,20 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
         else:
             torques[name].setdefault(stamp, unpack_by_name(msg, JOINTS, "effort"))
     stamps = sorted(states)
+    if refs and stamps and stamps[0] not in refs:
+        # States before the motion's start (an external arm publishes before the stack is
+        # active): the rows begin at the first state answered with a reference.
+        origin = min(refs)
+        stamps = [s for s in stamps if s >= origin]
+    if last_plant is None and last_manager is not None:
+        # ... and they end with the experiment: the manager's last counted state (a driver
+        # keeps publishing while the stack shuts down)
+        end = {kv.key: kv.value for kv in last_manager.values}.get("last_stamp_ns")
+        if end not in (None, "None"):
+            stamps = [s for s in stamps if s <= int(end)]
+    t0 = stamps[0] if stamps and refs else 0  # the motion's time origin (sim: 0)
     nan2 = [math.nan, math.nan]
-    rows = {"stamps_ns": stamps, "t": [s * 1e-9 for s in stamps],
+    rows = {"stamps_ns": stamps, "t": [(s - t0) * 1e-9 for s in stamps],
             "x": [states[s] for s in stamps], "u_applied": [applied[s] for s in stamps],
             "theta_d": [refs.get(s, (nan2, nan2))[0] for s in stamps],
             "theta_d_dot": [refs.get(s, (nan2, nan2))[1] for s in stamps]}
@@ -64,6 +81,8 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     modes = modes or 2
     params = params if params is not None else ArmParams(modes=modes)
     outcome, cause, t_event, values = "finished", "", math.nan, {}
+    if last_plant is None and last_manager is not None:
+        last_plant = last_manager
     if last_plant is not None:
         values = {kv.key: kv.value for kv in last_plant.values}
         outcome = values.get("outcome", outcome)

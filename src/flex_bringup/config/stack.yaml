@@ -13,6 +13,12 @@
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
     substeps: 4  # RK4 substeps per control period (read-only)
+    theta0: [0.0, 0.0]  # initial link angles θ(0), at rest (the rotors at the same angles: δ = 0, q = 0) [rad] (read-only)
+    stamps: 'sim'  # sim: state k stamped k * control_period (lockstep or realtime); clock: hardware style, as a driver (realtime only: stamps from the ROS clock, states from its own timer over the measured interval, the newest command applied, no handshake) (read-only)
+    period_jitter: 0.0  # stamps clock: each timer period is control_period * (1 + U(-j, j)) (read-only)
+    drop_rate: 0.0  # stamps clock: share of states stepped but not published (read-only)
+    repeat_rate: 0.0  # stamps clock: share of states published twice (read-only)
+    driver_seed: 0  # stamps clock: seed of the jitter, drops and repeats (read-only)
     duration: 0.0  # sim time of the experiment (0 = forever) [s] (read-only)
     watchdog_timeout: 0.1  # realtime: wall time without a fresh command before the torque is zeroed [s] (read-only)
     resend_timeout: 0.5  # lockstep: wall time without an answer before the state is published again [s] (read-only)
@@ -37,10 +43,12 @@
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
     rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
-    theta0: [0.0, 0.0]  # start link angles [rad]
-    thetaf: [1.5707963267948966, 0.5235987755982988]  # goal link angles [rad]
-    duration_s: 4.0  # motion time t_d [s]
+    thetaf: [1.5707963267948966, 0.5235987755982988]  # goal link angles of the paper scenario [rad]
+    duration_s: 4.0  # motion time t_d of the paper scenario [s]
+    scenario: 'paper'  # on activation: the paper's motion to thetaf from the measured posture, or hold the measured posture until a goal arrives (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
+    autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
+    state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
 /**/slow_controller:
   ros__parameters:
     mode: 'lockstep'  # timing mode (read-only)
@@ -59,6 +67,8 @@
     monitor_period: 0.01  # sim time between tracking_error messages [s] (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
     source.reference: 'trajectory'  # node allowed to publish reference ('' = any publisher) (read-only)
+    autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
+    state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
 /**/fast_controller:
   ros__parameters:
     mode: 'lockstep'  # timing mode (read-only)
@@ -73,6 +83,8 @@
     gains: 'residual'  # controller parameter set (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
     source.slow_torque: 'slow_controller'  # node allowed to publish slow_torque ('' = any publisher) (read-only)
+    autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
+    state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
 /**/torque_summer:
   ros__parameters:
     mode: 'lockstep'  # timing mode (read-only)
@@ -84,6 +96,8 @@
     torque_limit: 0.0  # saturation of u per joint (0 = none; the plant enforces the actuator limits itself) [N m] (read-only)
     source.slow_torque: 'slow_controller'  # node allowed to publish slow_torque ('' = any publisher) (read-only)
     source.fast_torque: 'fast_controller'  # node allowed to publish fast_torque ('' = any publisher) (read-only)
+    autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
+    state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
 /**/recorder:
   ros__parameters:
     output: ''  # bag directory to create ('' = rosbag2_<date>-<time> in the working directory) (read-only)
@@ -93,6 +107,22 @@
     max_unflushed_s: 0.5  # loss bound of a hard kill: a chunk is written once it spans this much log time or is this old [s] (read-only)
     chunk_size: 262144  # uncompressed MCAP chunk size [B] (read-only)
     cpu: -1  # CPU to pin the recorder's process to (-1 = no pinning) (read-only)
+/**/lifecycle_manager:
+  ros__parameters:
+    mode: 'lockstep'  # timing mode (read-only)
+    control_period: 0.001  # control period [s] (read-only)
+    diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
+    executor: 'events'  # rclpy executor of the node's process (main) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
+    node_names: ['trajectory', 'slow_controller', 'fast_controller', 'torque_summer']  # the managed nodes, in chain order (read-only)
+    manager_mode: 'startup'  # startup: configure and activate, then exit; external: run the experiment on the arm of `source` (read-only)
+    source: 'plant'  # external: the node that publishes joint_states (read-only)
+    wait: 30.0  # external: seconds to wait for the first state from source [s] (read-only)
+    duration: 6.0  # external: state time of the experiment after activation [s] (read-only)
+    stall_timeout: 5.0  # external: wall seconds without a state before the run ends as stalled [s] (read-only)
+    summary_file: ''  # external: write the run's account here as JSON (read-only)
+    recorder_node: ''  # external: the recorder that must subscribe to every control topic before activation ('' = none) (read-only)
 /**/foxglove_bridge:
   ros__parameters:
     port: 8765  # TCP port of the WebSocket server (0 = any free port; the log says which) (read-only)

@@ -133,7 +133,10 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
               executor: str = "events", rt_priority: int | None = None,
               cpu: int | None = None, domain: int | None = None,
               foxglove: int | None = None, foxglove_host: str | None = None,
-              figures: bool = False, progress: bool = False, on_start=None) -> StackRun:
+              figures: bool = False, progress: bool = False, on_start=None,
+              plant: str = "sim", source: str = "", wait: float | None = None,
+              stamps: str = "sim", jitter: float = 0.0, drop_rate: float = 0.0,
+              repeat_rate: float = 0.0, theta0=None) -> StackRun:
     """Run the ROS 2 stack (as ``flexarm run`` does), record it and summarise it.
 
     The run script starts the recorder and the nodes (:mod:`flex_bringup.runner`), waits
@@ -184,6 +187,18 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         The run script's log and the progress line on stderr.
     on_start : callable, optional
         ``on_start(run_dir)`` once the run's folder exists (the command prints it).
+    plant : {'sim', 'external'}
+        ``external``: the stack without the simulator, on the arm of the node ``source``
+        (a driver publishing ``joint_states`` and reading ``torque_cmd``): the run waits up
+        to ``wait`` s (default 30) for its first state, runs the paper motion from the
+        measured posture for ``duration`` s of state time, then deactivates the controllers
+        (zero torque). Real time and the separate deployment only (docs/HARDWARE.md).
+    stamps : {'sim', 'clock'}
+        The simulator's stamps: ``clock`` makes it behave as a driver (its ROS clock, its
+        own timer, the newest command); ``jitter``, ``drop_rate``, ``repeat_rate`` make it
+        misbehave as drivers do.
+    theta0 : sequence of float, optional
+        The simulator's initial link angles [rad] (default [0, 0]).
 
     Returns
     -------
@@ -230,7 +245,7 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
             raise TypeError(f"{name}: expected the path of an arm parameter YAML file (the "
                             f"nodes read it), got {type(value).__name__}")
     arm = _params(params) or ArmParams()  # a bad file stops here, before any process starts
-    plant = plant_arm(plant_params, arm)
+    plant_model = plant_arm(plant_params, arm)
     if foxglove is not None:
         check_endpoint(foxglove_host or DEFAULT_HOST, foxglove, port_field="foxglove",
                        host_field="foxglove_host")
@@ -241,19 +256,28 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
     config = {"controller": controller, "gains": gains, "mode": mode,
               "deployment": deployment, "duration_s": float(duration),
               "params_file": str(params or ""), "plant_params_file": str(plant_params or ""),
-              "executor": executor, "rate_hz": rate}
+              "executor": executor, "rate_hz": rate, "plant": plant}
+    if plant == "external":
+        config["source"] = source
+    if stamps != "sim" or jitter or drop_rate or repeat_rate:
+        config.update(stamps=stamps, jitter=float(jitter), drop_rate=float(drop_rate),
+                      repeat_rate=float(repeat_rate))
+    if theta0 is not None:
+        config["theta0"] = [float(v) for v in theta0]
     config["rt_priority"], config["cpu"] = realtime_defaults(mode, deployment, rt_priority,
                                                              cpu)
     bag = runner.run_experiment(
         controller, gains, mode, duration, params, folder, deployment=deployment,
         control_period=control_period, timeout=timeout, executor=executor,
         rt_priority=rt_priority, cpu=cpu, domain=domain, progress=progress,
-        foxglove=foxglove, foxglove_host=foxglove_host, plant_params_file=plant_params)
-    samples = bag_to_samples(bag, plant)  # tips and energy of the arm that was simulated
+        foxglove=foxglove, foxglove_host=foxglove_host, plant_params_file=plant_params,
+        plant=plant, source=source, wait=wait, stamps=stamps, jitter=jitter,
+        drop_rate=drop_rate, repeat_rate=repeat_rate, theta0=theta0)
+    samples = bag_to_samples(bag, plant_model)  # tips and energy of the simulated arm
     check_bag_against_plant(samples, folder)
     samples.to_npz(folder / "samples.npz")
     drawn = []
-    if figures:
+    if figures and len(samples):
         from flex_analysis.compare import plot_figures
 
         drawn = plot_figures({controller.upper(): samples}, folder / "figures")

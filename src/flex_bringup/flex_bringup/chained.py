@@ -135,6 +135,9 @@ class ChainedStack:
         fast, summer = nodes["fast_controller"], nodes["torque_summer"]
         self.recorder = nodes.get(RECORDER)
         self.compiled = False
+        # The trajectory holds the measured posture at activation: in this loop the first
+        # state is the plant's initial one, stamped 0.
+        traj.begin(plant.loop.stamp_ns, plant.sim.x[0:2])
         try:
             from flex_chain.compiled import CompiledChain
 

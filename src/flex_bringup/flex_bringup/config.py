@@ -24,7 +24,10 @@ from flex_msgs_util.names import (
 )
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
-__all__ = ["check_arm_files", "documented_classes", "interfaces_md", "node_classes",
+#: The lifecycle-managed nodes (flex_msgs_util.managed), in chain order.
+MANAGED = ("trajectory", "slow_controller", "fast_controller", "torque_summer")
+
+__all__ = ["MANAGED", "check_arm_files", "documented_classes", "interfaces_md", "node_classes",
            "parameter_tables", "realtime_defaults", "run_overrides", "stack_yaml",
            "topic_table", "write_params_file"]
 
@@ -48,7 +51,10 @@ def documented_classes() -> dict:
     of ``config/stack.yaml`` and of the parameter tables."""
     from flex_foxglove.bridge import FoxgloveBridge
 
-    return {**node_classes(), "foxglove_bridge": FoxgloveBridge}
+    from .lifecycle_manager import LifecycleManager
+
+    return {**node_classes(), "lifecycle_manager": LifecycleManager,
+            "foxglove_bridge": FoxgloveBridge}
 
 
 def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = "lockstep",
@@ -59,7 +65,10 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
                   summary_file: str = "", rt_priority: int | None = None,
                   cpu: int | None = None,
                   foxglove_port: int = -1, foxglove_host: str = "127.0.0.1",
-                  plant_params_file: str = "", extra: dict | None = None) -> dict:
+                  plant_params_file: str = "", plant: str = "sim", source: str = "",
+                  wait: float = 30.0, stamps: str = "sim", jitter: float = 0.0,
+                  drop_rate: float = 0.0, repeat_rate: float = 0.0,
+                  theta0=None, extra: dict | None = None) -> dict:
     """The parameters of every node for one run: node name -> {parameter: value}.
 
     Parameters
@@ -93,6 +102,14 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     foxglove_port, foxglove_host : int, str
         The Foxglove bridge's port and address (``foxglove_bridge`` section; port -1 = no
         bridge in this run).
+    plant : {'sim', 'external'}
+        ``sim``: the simulator; ``external``: the arm of ``source`` (a driver node), the
+        stack without the simulator, run by :mod:`flex_bringup.lifecycle_manager`
+        (``wait``: seconds for its first state).
+    stamps, jitter, drop_rate, repeat_rate : str, float
+        The simulator's stamps (``clock``: hardware style) and its misbehaviour.
+    theta0 : sequence of float, optional
+        The simulator's initial link angles [rad] (default [0, 0]).
     extra : dict, optional
         node -> {parameter: value} merged last.
     """
@@ -101,6 +118,18 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     check_choice("mode", mode, MODES)
     check_choice("executor", executor, EXECUTORS)
     check_choice("deployment", deployment, DEPLOYMENTS)
+    check_choice("plant", plant, ("sim", "external"))
+    if plant == "external":
+        if mode != "realtime":
+            raise ValueError("--plant external: the arm runs on its own clock; expected "
+                             f"--mode realtime, got {mode!r}")
+        if deployment != "separate":
+            raise ValueError("--plant external: expected --deployment separate (the other "
+                             f"deployments hold the simulator in their process), got "
+                             f"{deployment!r}")
+        if not source:
+            raise ValueError("--source: expected the name of the node that publishes "
+                             "joint_states (the arm's driver)")
     slow_kind, fast_kind = CONTROLLERS[controller]
     # No node needs /clock: the state stamps are the time base (diagnostics carry the
     # newest answered stamp), so none subscribes to it (issue 14: messages cut).
@@ -120,11 +149,29 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         "fast_controller": {**common, **arm, "controller": fast or fast_kind, "gains": gains},
         "torque_summer": dict(common),
     }
+    if stamps != "sim" or jitter or drop_rate or repeat_rate:
+        out["plant"].update(stamps=stamps, period_jitter=float(jitter),
+                            drop_rate=float(drop_rate), repeat_rate=float(repeat_rate))
+    if theta0 is not None:
+        out["plant"]["theta0"] = [float(v) for v in theta0]
+    if deployment == "separate":  # the run script sequences them (lifecycle manager)
+        for node in MANAGED:
+            out[node]["autostart"] = False
+        out["lifecycle_manager"] = {**common, "manager_mode": "startup"}
+    if plant == "external":
+        del out["plant"]
+        for node in ("trajectory", "slow_controller", "fast_controller"):
+            out[node]["source.joint_states"] = str(source)
+        out["lifecycle_manager"].update(manager_mode="external", source=str(source),
+                                        wait=float(wait), duration=float(duration),
+                                        summary_file=str(summary_file),
+                                        recorder_node=str(recorder))
     rt_priority, cpu = realtime_defaults(mode, deployment, rt_priority, cpu)
     if rt_priority or cpu >= 0:
         for node in ("plant", "trajectory", "slow_controller", "fast_controller",
                      "torque_summer"):
-            out[node].update(rt_priority=int(rt_priority), cpu=int(cpu))
+            if node in out:
+                out[node].update(rt_priority=int(rt_priority), cpu=int(cpu))
     if recorder:
         # The recorder runs on wall time: on sim time its discovery timer would wait for the
         # first /clock, which the plant sends only once the recorder subscribed. Log times
@@ -288,6 +335,14 @@ def main(argv=None) -> int:
     ap.add_argument("--cpu", type=_auto_int, default=None, help="'auto' = default")
     ap.add_argument("--foxglove-port", type=int, default=-1, help="-1 = no bridge")
     ap.add_argument("--foxglove-host", default="127.0.0.1")
+    ap.add_argument("--plant", default="sim", help="sim or external")
+    ap.add_argument("--source", default="", help="external: the driver node")
+    ap.add_argument("--wait", type=float, default=30.0, help="external: s for a first state")
+    ap.add_argument("--stamps", default="sim", help="the simulator's stamps: sim or clock")
+    ap.add_argument("--jitter", type=float, default=0.0)
+    ap.add_argument("--drop-rate", type=float, default=0.0)
+    ap.add_argument("--repeat-rate", type=float, default=0.0)
+    ap.add_argument("--theta0", default="", help="the simulator's start 'T1,T2' [rad]")
     ap.add_argument("--out", default="-", help="file to write ('-' = stdout)")
     ap.add_argument("--stack-yaml", action="store_true", help="print config/stack.yaml")
     ap.add_argument("--tables", action="store_true", help="print the parameter tables")
@@ -310,7 +365,12 @@ def main(argv=None) -> int:
                            recorder=a.recorder, bag=a.bag, deployment=a.deployment,
                            summary_file=a.summary_file, rt_priority=a.rt_priority,
                            cpu=a.cpu, foxglove_port=a.foxglove_port,
-                           foxglove_host=a.foxglove_host, plant_params_file=a.plant_params)
+                           foxglove_host=a.foxglove_host, plant_params_file=a.plant_params,
+                           plant=a.plant, source=a.source, wait=a.wait, stamps=a.stamps,
+                           jitter=a.jitter, drop_rate=a.drop_rate,
+                           repeat_rate=a.repeat_rate,
+                           theta0=[float(v) for v in a.theta0.split(",")] if a.theta0
+                           else None)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -209,7 +209,7 @@ def _probe_locked(domain: int, wait: float, held: bool) -> list[str]:
 
 
 def choose_domain(requested: str | None = None, wait: float | None = None,
-                  tries: int = 8) -> int:
+                  tries: int = 8, allow=()) -> int:
     """The domain for a run (see the module docstring); this process holds its lock
     (:func:`hold_domain`) on return, until :func:`release_domain` or its exit.
 
@@ -221,6 +221,9 @@ def choose_domain(requested: str | None = None, wait: float | None = None,
         Discovery time of each probe [s] (default :func:`probe_wait`).
     tries : int
         Random domains of the pool to try.
+    allow : sequence of str
+        Node names a requested domain may hold (an external arm's driver, whatever its
+        name).
 
     Raises
     ------
@@ -242,7 +245,9 @@ def choose_domain(requested: str | None = None, wait: float | None = None,
             raise ValueError(f"domain {domain} is in use by another flexarm run on this "
                              f"machine (it holds {lock_path(domain)}); pick another "
                              "ROS_DOMAIN_ID or unset it")
-        taken = sorted(set(_probe_locked(domain, wait, held)) & set(STACK_NODE_NAMES))
+        allowed = {str(a).lstrip("/") for a in allow}
+        taken = sorted((set(_probe_locked(domain, wait, held)) & set(STACK_NODE_NAMES))
+                       - allowed)
         if taken:
             if not held:
                 release_domain(domain)
@@ -274,11 +279,13 @@ def main(argv=None) -> int:
                     "(default $FLEXARM_DOMAIN_WAIT, else 3.5: a process announces itself "
                     "every 3 s)")
     ap.add_argument("--tries", type=int, default=8, help="random domains to probe")
+    ap.add_argument("--allow", action="append", default=[], metavar="NODE",
+                    help="a node the requested domain may hold (an external arm's driver)")
     ap.add_argument("--lock-path", action="store_true", help="also print the domain's lock "
                     "file (the caller takes it: this process's lock ends with it)")
     a = ap.parse_args(argv)
     try:
-        domain = choose_domain(os.environ.get("ROS_DOMAIN_ID"), a.wait, a.tries)
+        domain = choose_domain(os.environ.get("ROS_DOMAIN_ID"), a.wait, a.tries, a.allow)
         print(domain)
         if a.lock_path:
             print(lock_path(domain))

@@ -133,7 +133,10 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
                    domain: int | None = None,
                    progress: bool = True, record: bool = True, stop_event=None,
                    foxglove: int | None = None, foxglove_host: str | None = None,
-                   plant_params_file=None) -> Path:
+                   plant_params_file=None, plant: str = "sim", source: str = "",
+                   wait: float | None = None, stamps: str = "sim", jitter: float = 0.0,
+                   drop_rate: float = 0.0, repeat_rate: float = 0.0,
+                   theta0=None) -> Path:
     """Run one experiment through the run script; return the bag directory.
 
     Parameters
@@ -166,6 +169,13 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
     foxglove : int, optional
         Start the Foxglove bridge beside the nodes on this port (0 = any free port; None =
         no bridge); ``foxglove_host`` its address (default 127.0.0.1).
+    plant : {'sim', 'external'}
+        ``external``: no simulator; the arm of the node ``source`` (its driver), waited for
+        up to ``wait`` s (default 30). Without ``domain`` or ``ROS_DOMAIN_ID`` the run uses
+        domain 0, where a driver started without one publishes.
+    stamps, jitter, drop_rate, repeat_rate, theta0
+        The simulator in hardware style (``stamps='clock'``) and its misbehaviour, and its
+        initial link angles [rad].
 
     Raises
     ------
@@ -180,13 +190,15 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
     script = find_run_script()
     out_dir = Path(out_dir).resolve()
     requested = str(domain) if domain is not None else os.environ.get("ROS_DOMAIN_ID")
+    if plant == "external" and not requested:
+        requested = "0"  # the driver's domain when nobody said otherwise
     chosen = False
     if os.environ.get("FLEXARM_DOMAIN_CHECKED") == "1" and requested:
         dom = int(requested)  # the caller checked (and holds) it already, e.g. the benchmark
     else:
         before = held_domains()
         try:
-            dom = choose_domain(requested)
+            dom = choose_domain(requested, allow=(source,) if source else ())
         except (ValueError, OSError) as exc:
             raise RunError(str(exc), 2) from None
         chosen = dom not in before  # a lock the caller holds stays the caller's
@@ -210,6 +222,18 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
             cmd += ["--cpu", str(int(cpu))]
         if not record:
             cmd += ["--no-record"]
+        if plant != "sim":
+            cmd += ["--plant", plant, "--source", str(source)]
+            if wait is not None:
+                cmd += ["--wait", repr(float(wait))]
+        if stamps != "sim":
+            cmd += ["--stamps", stamps]
+        for flag, value in (("--jitter", jitter), ("--drop-rate", drop_rate),
+                            ("--repeat-rate", repeat_rate)):
+            if value:
+                cmd += [flag, repr(float(value))]
+        if theta0 is not None:
+            cmd += ["--theta0", ",".join(repr(float(v)) for v in theta0)]
         if foxglove is not None:
             cmd += ["--foxglove", str(int(foxglove))]
             if foxglove_host:

@@ -133,7 +133,10 @@ def check_bag_against_plant(samples, run_dir) -> None:
     if not isinstance(plant, dict):
         return
     steps, outcome = plant.get("steps"), plant.get("outcome")
-    extra = isinstance(steps, int) and len(samples) > steps + 1
+    # The simulator counts every state it made; the lifecycle manager of an external arm's
+    # run counts the ones it saw (a loaded machine drops some): a lower bound only.
+    extra = (isinstance(steps, int) and len(samples) > steps + 1
+             and plant.get("mode") != "external")
     masked = samples.outcome == "finished" and outcome not in (None, "finished")
     if not (extra or masked):
         return

@@ -8,6 +8,9 @@
 #                [--out DIR] [--rate HZ | --control-period S] [--timeout S]
 #                [--executor single|events] [--rt-priority N|auto] [--cpu K|auto]
 #                [--no-record] [--foxglove PORT [--foxglove-host HOST]]
+#                [--plant sim|external] [--source NODE] [--wait S]
+#                [--stamps sim|clock] [--jitter J] [--drop-rate P] [--repeat-rate P]
+#                [--theta0 T1,T2]
 #
 # --rt-priority / --cpu (default auto): the control loop's SCHED_FIFO priority and CPU.
 # auto: priority 50 and the last CPU for the chained deployment in realtime (one control
@@ -22,6 +25,19 @@
 #             every node still publishing its topics (ros2_control style).
 # The recorder (bag DIR/bag, sim-time log times) is its own process, except in `chained`:
 # there it runs inside the loop's process and writes every period from the loop's records.
+# In `separate` the trajectory, slow_controller, fast_controller and torque_summer are
+# lifecycle nodes started with autostart false; the lifecycle manager (flex_bringup
+# lifecycle_manager) configures and activates them in order before the plant starts.
+#
+# --plant external --source NODE: the stack without the simulator, on the arm of NODE (a
+# driver that publishes joint_states and reads torque_cmd; realtime, separate only). The
+# lifecycle manager configures the nodes, waits up to --wait S (default 30) for NODE's
+# first state (else exit 4 naming it), activates them (the motion starts from the measured
+# posture) and, after --duration S of state time, deactivates them (the summer sends zero
+# torque) and exits 0. Without ROS_DOMAIN_ID the run uses domain 0, where a driver started
+# without one publishes. --stamps clock makes the simulator behave as a driver (its ROS
+# clock's stamps, its own timer, the newest command; --jitter, --drop-rate, --repeat-rate
+# misbehave as drivers do); --theta0 is its initial posture.
 # --foxglove PORT adds the Foxglove bridge (flex_foxglove foxglove_bridge), also its own
 # process, started before the nodes (a client can connect before state 0) and stopped with
 # them: every topic live on ws://HOST:PORT (HOST default 127.0.0.1; PORT 0 = any free
@@ -75,6 +91,7 @@ ROOT="$(find_root)"
 controller=snhc; gains=residual; mode=lockstep; deployment=separate; duration=6.0
 params=""; plant_params=""; out=""; control_period=""; rate=""; run_timeout=""
 executor=events; rt_priority=auto; cpu=auto; record=1; foxglove_port=""; foxglove_host=127.0.0.1
+plant=sim; source=""; wait_s=30; stamps=sim; jitter=0; drop_rate=0; repeat_rate=0; theta0=""
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --controller) controller="${2:?--controller needs a value}"; shift 2 ;;
@@ -94,6 +111,14 @@ while [[ $# -gt 0 ]]; do
         --no-record) record=0; shift ;;
         --foxglove) foxglove_port="${2:?--foxglove needs a port}"; shift 2 ;;
         --foxglove-host) foxglove_host="${2:?--foxglove-host needs a value}"; shift 2 ;;
+        --plant) plant="${2:?--plant needs a value}"; shift 2 ;;
+        --source) source="${2:?--source needs a node name}"; shift 2 ;;
+        --wait) wait_s="${2:?--wait needs seconds}"; shift 2 ;;
+        --stamps) stamps="${2:?--stamps needs a value}"; shift 2 ;;
+        --jitter) jitter="${2:?--jitter needs a value}"; shift 2 ;;
+        --drop-rate) drop_rate="${2:?--drop-rate needs a value}"; shift 2 ;;
+        --repeat-rate) repeat_rate="${2:?--repeat-rate needs a value}"; shift 2 ;;
+        --theta0) theta0="${2:?--theta0 needs T1,T2}"; shift 2 ;;
         -h|--help) usage; exit 0 ;;
         *) usage; die "unknown argument '$1'" ;;
     esac
@@ -106,6 +131,8 @@ case "$mode" in lockstep|realtime) ;; *) die "--mode: expected lockstep or realt
 case "$deployment" in separate|composed|chained) ;;
     *) die "--deployment: expected separate, composed or chained, got '$deployment'" ;; esac
 case "$executor" in single|events) ;; *) die "--executor: expected single or events, got '$executor'" ;; esac
+case "$plant" in sim|external) ;; *) die "--plant: expected sim or external, got '$plant'" ;; esac
+case "$stamps" in sim|clock) ;; *) die "--stamps: expected sim or clock, got '$stamps'" ;; esac
 is_number() { [[ "$1" =~ ^[0-9]+([.][0-9]*)?([eE][-+]?[0-9]+)?$ || "$1" =~ ^[.][0-9]+$ ]]; }
 is_number "$duration" || die "--duration: expected a number of seconds > 0, got '$duration'"
 awk -v d="$duration" 'BEGIN { exit !(d > 0 && d <= 1e5) }' \
@@ -157,6 +184,10 @@ fi
 
 # ------------------------------------------------------------------ environment
 export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+if [[ "$plant" == external && -z "${ROS_DOMAIN_ID:-}" ]]; then
+    export ROS_DOMAIN_ID=0  # the driver's: a node started without one is in domain 0
+    log "--plant external without ROS_DOMAIN_ID: using domain 0 (where the driver is)"
+fi
 if [[ "${FLEXARM_DOMAIN_CHECKED:-}" == 1 && -n "${ROS_DOMAIN_ID:-}" ]]; then
     domain="$ROS_DOMAIN_ID"  # flexarm run checked it and passed its lock down (inherited)
 else
@@ -164,7 +195,9 @@ else
     # lock back for the run (fd 9, inherited by every node; the kernel drops it when the
     # last one exits). Another run that took it in between wins: choose again.
     for try in 1 2 3 4 5; do
-        if ! chosen="$("$python" -m flex_bringup.domain --lock-path 2>"$logs/domain.err")"; then
+        allow=(); [[ -n "$source" ]] && allow=(--allow "$source")
+        if ! chosen="$("$python" -m flex_bringup.domain --lock-path "${allow[@]}" \
+                2>"$logs/domain.err")"; then
             die "$(tail -n 1 "$logs/domain.err" | sed 's/^error: //')"
         fi
         domain="$(sed -n 1p <<<"$chosen")"
@@ -206,7 +239,9 @@ recorder_name=""; (( record )) && recorder_name=recorder
     --executor "$executor" --deployment "$deployment" --recorder "$recorder_name" \
     --bag "$bag" --summary-file "$out/plant_summary.json" --rt-priority "$rt_priority" \
     --cpu "$cpu" --foxglove-port "${foxglove_port:--1}" --foxglove-host "$foxglove_host" \
-    --out "$run_yaml" 2>"$logs/config.err" \
+    --plant "$plant" --source "$source" --wait "$wait_s" --stamps "$stamps" \
+    --jitter "$jitter" --drop-rate "$drop_rate" --repeat-rate "$repeat_rate" \
+    --theta0 "$theta0" --out "$run_yaml" 2>"$logs/config.err" \
     || die "$(tail -n 1 "$logs/config.err" | sed 's/^error: //')"
 param_args=()
 [[ -f "$stack_yaml" ]] && param_args+=(--params-file "$stack_yaml")
@@ -354,15 +389,36 @@ case "$deployment" in
         start_node fast_controller flex_fast_hinf fast_controller flex_fast_hinf.node
         start_node torque_summer flex_msgs_util torque_summer flex_msgs_util.summer_node
         for n in trajectory slow_controller fast_controller torque_summer; do
-            wait_ready "$n" "$n" "ready"
+            wait_ready "$n" "$n" "unconfigured: autostart is false"
         done
-        # Inputs that do not come from the plant, matched from the subscriber's side; the
-        # plant checks its own links in its handshake.
-        for n in slow_controller fast_controller torque_summer; do
-            wait_ready "$n" "$n" "inputs connected"
-        done
-        start_node plant flex_plant_sim plant flex_plant_sim.node
-        main=plant ;;
+        start_node lifecycle_manager flex_bringup lifecycle_manager \
+            flex_bringup.lifecycle_manager
+        if [[ "$plant" == external ]]; then
+            wait_ready lifecycle_manager lifecycle_manager "ready"
+            log "the stack waits for $source's first state (up to $wait_s s)"
+            main=lifecycle_manager
+        else
+            # configure (trajectory, slow, fast, summer), activate (summer first): wait for
+            # the manager to finish its sequence
+            manager_pid="$(pid_of lifecycle_manager)"
+            manager_rc=0
+            wait "$manager_pid" || manager_rc=$?
+            if (( manager_rc != 0 )); then
+                log "error: the lifecycle manager failed (code $manager_rc):"
+                tail -n 3 "$logs/lifecycle_manager.log" >&2 || true
+                exit $(( manager_rc == 2 ? 2 : 1 ))
+            fi
+            for n in trajectory slow_controller fast_controller torque_summer; do
+                wait_ready "$n" "$n" "activated"
+            done
+            # Inputs that do not come from the plant, matched from the subscriber's side;
+            # the plant checks its own links in its handshake.
+            for n in slow_controller fast_controller torque_summer; do
+                wait_ready "$n" "$n" "inputs connected"
+            done
+            start_node plant flex_plant_sim plant flex_plant_sim.node
+            main=plant
+        fi ;;
     composed)
         start_node stack flex_bringup composed_stack flex_bringup.stack
         main=stack ;;
@@ -371,10 +427,14 @@ case "$deployment" in
         main=stack
         (( record )) && wait_ready stack recorder "recording to" ;;
 esac
-wait_ready "$main" plant "ready"
-log "all nodes up; the plant starts after its handshake"
-wait_ready "$main" plant "started"
-log "experiment running"
+if [[ "$plant" == external ]]; then
+    log "all nodes up; the experiment starts with $source's first state"
+else
+    wait_ready "$main" plant "ready"
+    log "all nodes up; the plant starts after its handshake"
+    wait_ready "$main" plant "started"
+    log "experiment running"
+fi
 
 # ------------------------------------------------------------------ run
 main_pid="$(pid_of "$main")"
@@ -389,6 +449,9 @@ while alive "$main_pid"; do
                 log "warning: foxglove_bridge ended during the run; see $logs/foxglove_bridge.log"
             fi
             continue
+        fi
+        if [[ "${names[$i]}" == lifecycle_manager && "$main" != lifecycle_manager ]]; then
+            continue  # the start-up manager exits once the nodes are active
         fi
         if [[ "${names[$i]}" != "$main" ]] && ! alive "${pids[$i]}"; then
             wait "${pids[$i]}" 2>/dev/null && rc=0 || rc=$?
@@ -405,7 +468,8 @@ while alive "$main_pid"; do
     sleep 0.2
 done
 wait "$main_pid" && plant_rc=0 || plant_rc=$?
-grep -E "\[plant\]: experiment " "$logs/$main.log" | sed 's/^/run_stack: /' >&2 || true
+grep -E "\[(plant|lifecycle_manager)\]: experiment |\[lifecycle_manager\]: no joint_states" \
+    "$logs/$main.log" | sed 's/^/run_stack: /' >&2 || true
 stop_all
 log "done (plant exit code $plant_rc); bag: $bag"
 exit "$plant_rc"

@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
         cli_ros = None
     if cli_ros is not None:
         cli_ros.add_commands(sub)
+        from . import lifecycle as cli_lifecycle
+
+        cli_lifecycle.add_commands(sub)
     cli_bag.add_commands(sub)
     cli_analysis.add_commands(sub)
     cli_study.add_commands(sub)

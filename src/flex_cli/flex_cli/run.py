@@ -48,6 +48,37 @@ def rate_arg(text: str) -> float:
     return value
 
 
+def fraction_arg(hi: float):
+    """argparse type: a fraction in [0, hi]."""
+    import argparse
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and 0.0 <= value <= hi):
+            raise argparse.ArgumentTypeError(f"expected a fraction in [0, {hi:g}], got "
+                                             f"{text!r}")
+        return value
+
+    return parse
+
+
+def theta_arg(text: str) -> list:
+    """argparse type: two link angles 'T1,T2' [rad], finite, within ±π."""
+    import argparse
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 2 or not all(math.isfinite(v) and abs(v) <= math.pi for v in values):
+        raise argparse.ArgumentTypeError(f"expected two link angles T1,T2 in [-pi, pi] rad, "
+                                         f"got {text!r}")
+    return values
+
+
 def rt_priority_arg(text: str) -> int:
     """argparse type: a SCHED_FIFO priority 0..99 (0 = normal scheduling)."""
     import argparse
@@ -78,6 +109,24 @@ def cmd_run(a) -> int:
     from flex_bringup.api import run_stack
     from flex_bringup.runs import exit_code, format_summary
 
+    if a.mode is None:  # an external arm runs on its own clock
+        a.mode = "realtime" if a.plant == "external" else "lockstep"
+    if a.plant == "external":
+        if not a.source:
+            raise UserError("--plant external: expected --source NODE, the node that "
+                            "publishes joint_states (the arm's driver)")
+        if a.mode != "realtime":
+            raise UserError("--plant external: the arm runs on its own clock; expected "
+                            f"--mode realtime, got {a.mode}")
+        if a.deployment != "separate":
+            raise UserError("--plant external: expected --deployment separate (the other "
+                            f"deployments hold the simulator in their process), got "
+                            f"{a.deployment}")
+    elif a.source:
+        raise UserError("--source: only with --plant external")
+    if a.stamps == "clock" and a.mode != "realtime":
+        raise UserError("--stamps clock (the simulator as a driver): expected --mode "
+                        f"realtime, got {a.mode}")
     foxglove = checked(a)  # a port in use, a bad host: one line (exit 2)
     if foxglove is not None:
         note(a, f"flexarm run: Foxglove bridge on ws://{foxglove[1]}:{foxglove[0]} (open "
@@ -91,7 +140,9 @@ def cmd_run(a) -> int:
             rt_priority=a.rt_priority, cpu=a.cpu, progress=not a.quiet,
             foxglove=None if foxglove is None else foxglove[0],
             foxglove_host=None if foxglove is None else foxglove[1], figures=True,
-            on_start=lambda d: note(a, f"flexarm run: {d}"))
+            on_start=lambda d: note(a, f"flexarm run: {d}"), plant=a.plant,
+            source=a.source or "", wait=a.wait, stamps=a.stamps, jitter=a.jitter,
+            drop_rate=a.drop_rate, repeat_rate=a.repeat_rate, theta0=a.theta0)
     except runner.RunError as exc:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: done in {time.monotonic() - t0:.1f} s")
@@ -107,7 +158,8 @@ def add_commands(sub) -> None:
                    help="SNHC (NN + H∞) or SCLC (computed torque + LQR)")
     p.add_argument("--gains", choices=GAIN_SETS, default=DEFAULT_GAINS,
                    help="controller parameter set (README: 'paper', 'tuned', 'residual')")
-    p.add_argument("--mode", choices=MODES, default="lockstep", help="timing mode")
+    p.add_argument("--mode", choices=MODES, default=None,
+                   help="timing mode (default: lockstep; realtime with --plant external)")
     p.add_argument("--deployment", choices=DEPLOYMENTS, default="separate",
                    help="process per node, all in one process, or one chained loop")
     p.add_argument("--duration", type=duration_arg, default=6.0, metavar="S",
@@ -139,6 +191,27 @@ def add_commands(sub) -> None:
     p.add_argument("--cpu", type=cpu_arg, default=None, metavar="K",
                    help="pin the control loop to CPU K (-1 = any; default: the last CPU "
                         "when the loop gets a SCHED_FIFO priority by default, else any)")
+    g = p.add_argument_group("an external arm, and the simulator as a driver "
+                             "(docs/HARDWARE.md)")
+    g.add_argument("--plant", choices=("sim", "external"), default="sim",
+                   help="sim: the simulator; external: the arm of --source (no simulator)")
+    g.add_argument("--source", metavar="NODE", default=None,
+                   help="--plant external: the node that publishes joint_states and reads "
+                        "torque_cmd (the arm's driver)")
+    g.add_argument("--wait", type=duration_arg, default=30.0, metavar="S",
+                   help="--plant external: seconds to wait for the first state (then exit "
+                        "4 naming the node)")
+    g.add_argument("--stamps", choices=("sim", "clock"), default="sim",
+                   help="the simulator's stamps: sim (k x period) or clock (as a driver: "
+                        "its ROS clock, its own timer, the newest command; realtime)")
+    g.add_argument("--jitter", type=fraction_arg(0.9), default=0.0, metavar="J",
+                   help="--stamps clock: period jitter, each period x (1 + U(-J, J))")
+    g.add_argument("--drop-rate", type=fraction_arg(0.5), default=0.0, metavar="P",
+                   help="--stamps clock: share of states not published")
+    g.add_argument("--repeat-rate", type=fraction_arg(0.5), default=0.0, metavar="P",
+                   help="--stamps clock: share of states published twice")
+    g.add_argument("--theta0", type=theta_arg, default=None, metavar="T1,T2",
+                   help="the simulator's initial link angles [rad] (default 0,0)")
     add_foxglove_options(p, "every topic of the run, live,")
     add_common(p)
     p.set_defaults(func=cmd_run)

@@ -22,8 +22,9 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
+from flex_msgs_util.managed import PairingNode
 from flex_msgs_util.names import DEFAULT_GAINS, FAST_CONTROLLERS, GAIN_SETS
-from flex_msgs_util.node import PairingNode, run_node, source_param
+from flex_msgs_util.node import run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
 from flex_msgs_util.wire import torque_layout, torque_reader
@@ -46,6 +47,7 @@ class FastControllerNode(PairingNode):
               source_param("joint_states"), source_param("slow_torque"))
     slots = ("state", "slow")
     primary = "slow"
+    watch_slot = "state"
 
     def __init__(self, node_name="fast_controller", **kwargs):
         super().__init__(node_name, **kwargs)

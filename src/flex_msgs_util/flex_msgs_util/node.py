@@ -9,8 +9,9 @@ command authority, pairing by stamp and ``main``.
 * :class:`SourceGuard` is the command authority: a consumer accepts an input only while
   every publisher matched to its subscription belongs to the configured producer node
   (``source.<topic>`` parameters; see the class for why by node name).
-* :class:`StampMatcher` and :class:`PairingNode`: inputs paired by header stamp, each stamp
-  answered once, a repeated input answered again from a cache (the plant's resend).
+* :class:`StampMatcher`: inputs paired by header stamp, each stamp answered once, a repeated
+  input answered again from a cache (the plant's resend); the lifecycle-managed nodes that
+  pair them are in :mod:`flex_msgs_util.managed`.
 * :func:`run_node` is the ``main`` of every node; :func:`make_executor` builds the chosen
   executor (``single`` or ``events``).
 """
@@ -34,19 +35,18 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from .msgs import MessageError, ns_to_stamp, stamp_to_ns
+from .msgs import ns_to_stamp
 from .names import EXECUTORS, MODES, PRODUCERS
 from .params import ConfigError, ParamSpec, check_choice
 from .qos import subscription_qos
-from .stats import DurationStats
-from .wire import read_stamp
 
 __all__ = [
     "COMMON_PARAMS",
+    "CONFIG_ERRORS",
     "EXIT",
+    "ConfigureFailed",
     "FlexNode",
     "InfoCallback",
-    "PairingNode",
     "PeerWatch",
     "SourceGuard",
     "StampMatcher",
@@ -398,44 +398,34 @@ def check_specs(node: Node, specs: dict, params) -> str:
     return ""
 
 
-class FlexNode(Node):
-    """Base of the stack nodes: parameters from a schema, counters and diagnostics.
+class _FlexCore:
+    """What every stack node shares, whatever its rclpy base (:class:`FlexNode` on a plain
+    ``Node``, :class:`flex_msgs_util.managed.ManagedNode` on a ``LifecycleNode``):
+    parameters from a schema, counters, diagnostics, guarded inputs.
 
     Subclasses set ``PARAMS`` (their own :class:`ParamSpec` rows) and implement
     :meth:`setup`; :meth:`param_specs` is the node's whole schema (used for the docs and
     ``config/stack.yaml``).
-
-    Parameters
-    ----------
-    node_name : str
-    keep_history : bool
-        Keep every output in :attr:`history` (in-process runs and tests).
-    **kwargs
-        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
-        ``namespace``, ...).
     """
 
     PARAMS: tuple = ()
     #: Chained deployment: the node's control-path subscriptions are not created; a loop
     #: calls its core and hands it the results to publish (see flex_chain.chain).
     chained = False
+    #: Lifecycle: True while the node may answer (a plain node is always active).
+    active = True
 
     @classmethod
     def param_specs(cls) -> tuple:
         """Every parameter of this node class (common ones first)."""
         return COMMON_PARAMS + tuple(cls.PARAMS)
 
-    def __init__(self, node_name, *, keep_history: bool = False, chained: bool = False,
-                 **kwargs):
-        super().__init__(node_name, **kwargs)
+    def _flex_init(self, keep_history: bool, chained: bool) -> None:
+        """Declare the schema and the common state (called right after the rclpy base's
+        ``__init__``)."""
         self.chained = bool(chained)
-        try:
-            self._declare_schema()
-            self._init_common(keep_history)
-            self.setup()
-        except Exception:
-            self.destroy_node()
-            raise
+        self._declare_schema()
+        self._init_common(keep_history)
 
     def setup(self) -> None:
         """Declare nothing (done from the schema); create the node's entities (override)."""
@@ -485,6 +475,8 @@ class FlexNode(Node):
         self.control_period = float(self.p("control_period"))
         self.period_ns = int(round(self.control_period * 1e9))
         self.fault = ""
+        self.alarm = ""  # an ERROR that does not end a run (e.g. states lost)
+        self.configured = True  # a managed node: False until configured
         self.last_stamp_ns = None  # stamp of the newest state answered (or published)
         self._source_guards = {}
         self._inputs = []
@@ -530,6 +522,9 @@ class FlexNode(Node):
         holder = {}
 
         def guarded(msg, msg_info=None):
+            if not self.active:  # a managed node answers only while active
+                self.counts["inactive"] += 1
+                return None
             guard = holder["guard"]
             if not guard.ok():
                 self.count("refused", f"refused {topic} message: {guard.reason}")
@@ -602,11 +597,18 @@ class FlexNode(Node):
         then, then_count = self._diag_last
         rate = (self.processed - then_count) / max((now - then) * 1e-9, 1e-9)
         self._diag_last = (now, self.processed)
-        level, message, values = self.diagnostic_values()
+        if self.configured:
+            level, message, values = self.diagnostic_values()
+        else:
+            level, message, values = DiagnosticStatus.OK, "unconfigured", []
         if isinstance(level, int):  # the field is a 'byte': an int would serialize garbage
             level = bytes([level])
         if self.fault:
             level, message = DiagnosticStatus.ERROR, f"fault: {self.fault}"
+        elif self.alarm:
+            level, message = DiagnosticStatus.ERROR, self.alarm
+        elif self.configured and not self.active:
+            message = f"inactive ({message})"
         elif level == DiagnosticStatus.OK and (self.rejected or self.counts["refused"]):
             level = DiagnosticStatus.WARN
             message = (f"{message}; {self.rejected} rejected, {self.counts['refused']} "
@@ -615,10 +617,15 @@ class FlexNode(Node):
                                   hardware_id=self.get_fully_qualified_name())
         counters = [(k, self.counts[k]) for k in ("processed", "rejected", "stale",
                                                    "duplicates", "refused", "gaps")]
-        common = [("mode", self.mode), ("rate_hz", rate), *counters,
-                  ("last_stamp_ns", self.last_stamp_ns), *self.input_values()]
+        common = [("mode", self.mode), ("lifecycle", self.lifecycle_label()),
+                  ("rate_hz", rate), *counters, ("last_stamp_ns", self.last_stamp_ns),
+                  *self.input_values()]
         status.values = [KeyValue(key=k, value=_fmt(v)) for k, v in common + list(values)]
         return status
+
+    def lifecycle_label(self) -> str:
+        """The lifecycle state's label (a plain node is always ``active``)."""
+        return "active"
 
     def diagnostics_stamp(self):
         """Header stamp of the diagnostics: sim time, the stamp of the newest state the node
@@ -643,88 +650,31 @@ class FlexNode(Node):
     exit_code = 0
 
 
-# --------------------------------------------------------------------------- pairing
+class FlexNode(_FlexCore, Node):
+    """Base of the unmanaged stack nodes (the plant, the recorder): a plain rclpy ``Node``
+    that creates its entities at construction (:meth:`setup`).
 
-
-class PairingNode(FlexNode):
-    """A node that answers each stamp once, from inputs paired by stamp.
-
-    Subclasses set :attr:`slots` (the matched inputs) and :attr:`primary` (the input whose
-    repetition makes the node publish its cached answer again: the last one to arrive in
-    lockstep), call :meth:`add_paired_input` for each and implement :meth:`compute`
-    ``(stamp_ns, *values) -> bytes, message or None``; ``self.out_pub`` is the output
-    publisher. The inputs arrive serialized (raw subscriptions, read with
-    :mod:`flex_msgs_util.wire`); the answer is published and cached as ``compute`` returns
-    it (the stack's nodes return bytes). A gap of more than one period between consecutive
-    answered stamps is counted (``gaps``: states the node never saw or could not pair).
+    Parameters
+    ----------
+    node_name : str
+    keep_history : bool
+        Keep every output in :attr:`history` (in-process runs and tests).
+    chained : bool
+        Chained deployment: no control-path subscriptions (a loop calls the core).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``,
+        ``namespace``, ...).
     """
 
-    slots: tuple = ()
-    primary: str = ""
-
-    def _init_pairing(self):
-        self._slot_types = {}
-        self.matcher = StampMatcher(self.slots)
-        self.compute_stats = DurationStats()
-
-    def add_paired_input(self, slot, topic, msg_type, parse, *, from_plant=False):
-        """Subscribe ``topic`` (raw) as the input ``slot``; ``parse(data, stamp_ns)`` ->
-        value, with ``data`` the serialized message (``bytes``)."""
-        self._slot_types[slot] = msg_type.__name__
-        if self.chained:
-            return None
-        return self.add_input(topic, msg_type, lambda m: self.receive(slot, m, parse),
-                              from_plant=from_plant, raw=True)
-
-    def receive(self, slot, msg, parse):
-        """Handle one input message (serialized ``bytes``, or a typed message): dedupe,
-        parse (reject on error), pair, answer."""
-        t_in = time.monotonic_ns()
+    def __init__(self, node_name, *, keep_history: bool = False, chained: bool = False,
+                 **kwargs):
+        Node.__init__(self, node_name, **kwargs)
         try:
-            stamp_ns = (read_stamp(msg, self._slot_types.get(slot, "message"))
-                        if isinstance(msg, bytes)
-                        else stamp_to_ns(msg.header.stamp))
-        except MessageError as exc:
-            self.reject(f"{slot}: {exc}")
-            return
-        if self.matcher.answered(stamp_ns):
-            self.counts["duplicates"] += 1
-            cached = self.matcher.cached(stamp_ns)
-            if slot == self.primary and cached is not None:
-                self.out_pub.publish(cached)
-            return
-        try:
-            value = parse(msg, stamp_ns)
-        except (MessageError, ValueError) as exc:
-            self.reject(f"{slot}: {exc}")
-            return
-        values = self.matcher.put(slot, stamp_ns, value)
-        if values is None:
-            return
-        last = self.matcher.last_answered
-        try:
-            out = self.compute(stamp_ns, *values)
-        except (ValueError, FloatingPointError) as exc:
-            self.reject(f"{slot} stamped {stamp_ns} ns: {exc}")
-            return
-        if out is None:
-            return
-        self.out_pub.publish(out)
-        self.matcher.remember(stamp_ns, out)
-        self.last_stamp_ns = stamp_ns
-        if last is not None and stamp_ns - last > self.period_ns:
-            self.counts["gaps"] += (stamp_ns - last) // self.period_ns - 1
-        self.counts["processed"] += 1
-        self.compute_stats.add(time.monotonic_ns() - t_in)
-
-    def compute(self, stamp_ns, *values):  # pragma: no cover - abstract
-        raise NotImplementedError
-
-    def pairing_values(self):
-        """Diagnostics shared by the pairing nodes."""
-        c = self.compute_stats.summary_ms()
-        return [("compute_p50_ms", c["p50"]), ("compute_max_ms", c["max"]),
-                ("unmatched_dropped", self.matcher.dropped)]
+            self._flex_init(keep_history, chained)
+            self.setup()
+        except Exception:
+            self.destroy_node()
+            raise
 
 
 # --------------------------------------------------------------------------- main
@@ -732,6 +682,11 @@ class PairingNode(FlexNode):
 
 #: Errors that mean "bad configuration": one log line, exit code 2, no traceback.
 CONFIG_ERRORS = (ValueError, RuntimeError, rclpy.exceptions.ParameterException)
+
+
+class ConfigureFailed(RuntimeError):
+    """A managed node's configure failed at start-up (``autostart``); the node has logged
+    the reason already, so :func:`run_node` only exits with code 2."""
 
 
 def one_line(exc) -> str:
@@ -807,12 +762,14 @@ def run_node(factory, name: str, args=None) -> int:
             node = factory()
         except KeyboardInterrupt:
             return 0
+        except ConfigureFailed:
+            return EXIT["config"]  # the node logged why, in one line
         except CONFIG_ERRORS as exc:
             rclpy.logging.get_logger(name).error(one_line(exc))
             return EXIT["config"]
-        kind = (node.p("executor") if isinstance(node, FlexNode)
+        kind = (node.p("executor") if isinstance(node, _FlexCore)
                 else getattr(node, "executor_kind", "single"))
-        if isinstance(node, FlexNode):
+        if isinstance(node, _FlexCore):
             apply_realtime(node.p("rt_priority"), node.p("cpu"), node.get_logger())
         executor = make_executor(kind)
         executor.add_node(node)

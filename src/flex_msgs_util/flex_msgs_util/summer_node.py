@@ -9,6 +9,14 @@ k) republishes the cached command. Inputs arrive and the command leaves as seria
 (:mod:`flex_msgs_util.wire`; the topics stay typed), read by joint name. Malformed inputs
 are rejected and counted; inputs from any node but ``source.slow_torque`` /
 ``source.fast_torque`` are refused and counted.
+
+A lifecycle node (:mod:`flex_msgs_util.managed`): it answers only while active. Whenever it
+stops commanding in real time, it says so with a zero torque: on ``deactivate`` (and on
+shutdown, e.g. a signal, which deactivates first), and when no ``fast_torque`` arrived for
+``state_timeout`` (the states were lost, or a controller stopped: the controllers then
+report ERROR). The zero command carries the stamp of the newest input, so a driver that
+applies the newest command (and the simulator, which accepts a command for the newest
+state it answered) applies it at once.
 """
 
 from __future__ import annotations
@@ -18,7 +26,8 @@ import sys
 from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 
-from .node import PairingNode, run_node, source_param
+from .managed import PairingNode
+from .node import run_node, source_param
 from .params import ParamSpec
 from .qos import control_qos
 from .summer import TorqueSummer
@@ -39,6 +48,7 @@ class TorqueSummerNode(PairingNode):
     )
     slots = ("slow", "fast")
     primary = "fast"
+    watch_slot = "fast"
 
     def __init__(self, node_name="torque_summer", **kwargs):
         super().__init__(node_name, **kwargs)
@@ -54,6 +64,23 @@ class TorqueSummerNode(PairingNode):
             self.add_paired_input(slot, topic, JointState,
                                   lambda data, _stamp, r=reader: r.read(data)[1])
         self.get_logger().info(f"ready: {self.mode}, torque limit {limit:g} N m")
+
+    def send_zero(self, why: str) -> None:
+        """Publish u = 0, stamped like the newest input (see the module docstring)."""
+        stamp = max(self._last_in.values(), default=self.last_stamp_ns or 0)
+        self.out_pub.publish(self._layout.encode(stamp, [0.0, 0.0]))
+        self.counts["zero_commands"] += 1
+        self.get_logger().warning(f"zero torque sent ({why})")
+
+    def deactivate(self):
+        super().deactivate()
+        if not self.lockstep:  # a lockstep plant holds nothing: its state was answered
+            self.send_zero("deactivated")
+
+    def on_input_lost(self, seconds):
+        self.alarm = f"state lost: no fast_torque input for {seconds:g} s: zero torque"
+        self.send_zero(f"no input for {seconds:g} s")
+        self.publish_diagnostics()
 
     def step(self, stamp_ns, u_bar, u_f):
         """The core call: u [N m] for one stamp (recorded with ``keep_history``)."""
@@ -71,7 +98,8 @@ class TorqueSummerNode(PairingNode):
 
     def diagnostic_values(self):
         return DiagnosticStatus.OK, "running", [
-            ("torque_limit", self.summer.torque_limit or 0.0), *self.pairing_values()]
+            ("torque_limit", self.summer.torque_limit or 0.0),
+            ("zero_commands", self.counts["zero_commands"]), *self.pairing_values()]
 
 
 def main(args=None):

@@ -65,6 +65,20 @@ PLANT_PARAMS = (
     *ARM_PARAMS,
     ParamSpec("substeps", 4, "RK4 substeps per control period", lo=1, hi=1000,
               read_only=True),
+    ParamSpec("theta0", [0.0, 0.0], "initial link angles θ(0), at rest (the rotors at the "
+              "same angles: δ = 0, q = 0)", unit="rad", length=len(JOINTS), read_only=True),
+    ParamSpec("stamps", "sim", "sim: state k stamped k * control_period (lockstep or "
+              "realtime); clock: hardware style, as a driver (realtime only: stamps from the "
+              "ROS clock, states from its own timer over the measured interval, the newest "
+              "command applied, no handshake)", choices=("sim", "clock"), read_only=True),
+    ParamSpec("period_jitter", 0.0, "stamps clock: each timer period is control_period * "
+              "(1 + U(-j, j))", lo=0.0, hi=0.9, read_only=True),
+    ParamSpec("drop_rate", 0.0, "stamps clock: share of states stepped but not published",
+              lo=0.0, hi=0.5, read_only=True),
+    ParamSpec("repeat_rate", 0.0, "stamps clock: share of states published twice",
+              lo=0.0, hi=0.5, read_only=True),
+    ParamSpec("driver_seed", 0, "stamps clock: seed of the jitter, drops and repeats",
+              lo=0, hi=2**31 - 1, read_only=True),
     ParamSpec("duration", 0.0, "sim time of the experiment (0 = forever)", unit="s",
               lo=0.0, hi=1e7, read_only=True),
     ParamSpec("watchdog_timeout", 0.1, "realtime: wall time without a fresh "

@@ -27,7 +27,19 @@ offline closed loop and in unit tests with a fake clock:
 One time base: state k is stamped ``k * period_ns``; in realtime sim time advances one
 period per tick, so a loop that cannot keep up runs slower than the wall clock (counted as
 overruns, real-time factor < 1) but the state, the reference and every answer keep one
-time. Every applied torque passes the motor limits (saturation at ``torque_max``, slew
+time.
+
+Hardware style (``stamps='clock'``, realtime only): the loop behaves as a driver of a real
+arm does. It starts at once (no handshake, no wait for a first answer), stamps each state
+with its clock (the injected time plus :attr:`PlantLoop.stamp_offset_ns`: the node's ROS
+clock), steps the arm over the *measured* interval since the previous tick (the arm moves
+in real time, whatever the timer did) and applies the newest command that arrived (a
+command is fresh while it is younger than the watchdog timeout; no acceptance by stamp).
+It can add period jitter (:meth:`PlantLoop.next_period_ns`), drop states (stepped, not
+published) and repeat them (published twice), seeded, so that the stack's handling of a
+misbehaving driver can be tested end to end.
+
+Every applied torque passes the motor limits (saturation at ``torque_max``, slew
 rate ``torque_rate_max``); a watchdog trip cuts the torque to zero at once (safe torque
 off) and it resumes through the slew-rate limit, without a jump.
 
@@ -90,6 +102,15 @@ class LoopConfig:
         Motor torque slew-rate limit per joint [N m/s].
     envelope : Envelope
         Where the run must stay.
+    stamps : {'sim', 'clock'}
+        ``sim``: state k stamped ``k * period_ns``; ``clock``: hardware style (module
+        docstring; realtime only).
+    jitter : float
+        Hardware style: each period is ``period_ns * (1 + U(-jitter, jitter))`` [-].
+    drop_rate, repeat_rate : float
+        Hardware style: the share of states not published, and published twice [-].
+    seed : int
+        Seed of the jitter, drops and repeats.
     """
 
     mode: str = "lockstep"
@@ -104,10 +125,24 @@ class LoopConfig:
     torque_max: float = math.inf
     torque_rate_max: float = math.inf
     envelope: Envelope = Envelope()
+    stamps: str = "sim"
+    jitter: float = 0.0
+    drop_rate: float = 0.0
+    repeat_rate: float = 0.0
+    seed: int = 0
 
     def __post_init__(self):
         if self.mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
+        if self.stamps not in ("sim", "clock"):
+            raise ValueError(f"stamps: expected 'sim' or 'clock', got {self.stamps!r}")
+        if self.stamps == "clock" and self.mode != "realtime":
+            raise ValueError("stamps: 'clock' (a driver's stamps) needs mode 'realtime', got "
+                             f"{self.mode!r}")
+        for name, hi in (("jitter", 0.9), ("drop_rate", 0.5), ("repeat_rate", 0.5)):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and 0.0 <= v <= hi):
+                raise ValueError(f"{name}: expected a value in [0, {hi:g}], got {v!r}")
         if int(self.period_ns) <= 0:
             raise ValueError(f"period_ns: expected > 0, got {self.period_ns!r}")
         if self.steps is not None and int(self.steps) < 0:
@@ -162,12 +197,27 @@ class PlantLoop:
         self.lag_counts = collections.Counter()  # realtime: periods by command lag
         self.slewed = False
         self._slewed_run = 0  # consecutive periods held by the slew-rate limit
+        self.clock_stamps = config.stamps == "clock"
+        if self.clock_stamps:
+            self._armed = True  # a driver: the clock runs from its start
+        #: Hardware style: stamp = injected time + this (the sink sets its ROS clock's).
+        self.stamp_offset_ns = 0
+        self._stamp = 0  # hardware style: stamp of the newest published state
+        self.t_sim = 0.0  # sim time [s] (hardware style: the sum of the measured intervals)
+        self._rng = np.random.default_rng(config.seed)
 
     # ------------------------------------------------------------------ state
     @property
     def stamp_ns(self) -> int:
         """Stamp of the newest published state [ns]."""
-        return self.k * self.period_ns
+        return self._stamp if self.clock_stamps else self.k * self.period_ns
+
+    def next_period_ns(self) -> int:
+        """Hardware style: the next timer period, ``period_ns`` with the configured jitter."""
+        j = self.cfg.jitter
+        if not j:
+            return self.period_ns
+        return max(1, int(round(self.period_ns * (1.0 + self._rng.uniform(-j, j)))))
 
     @property
     def running(self) -> bool:
@@ -203,6 +253,8 @@ class PlantLoop:
             return
         self.status = "running"
         self.t_start_ns = now_ns
+        if self.clock_stamps:
+            self._stamp = now_ns + self.stamp_offset_ns
         if self._armed:
             self.sink.log("info", f"started ({self.cfg.mode}): publishing state 0")
         else:
@@ -236,7 +288,11 @@ class PlantLoop:
                 return "final"
             self._advance(u, now_ns)
             return "applied"
-        if self._cmd is not None and stamp_ns <= self._cmd[1]:
+        if self.clock_stamps:  # a driver applies the newest command that arrived
+            self._cmd = (u, stamp_ns, now_ns)
+            self._latency(stamp_ns, now_ns)
+            return "accepted"
+        if self._cmd is not None and stamp_ns < self._cmd[1]:
             self.counts["stale"] += 1
             return "stale"
         self._cmd = (u, stamp_ns, now_ns)
@@ -290,21 +346,23 @@ class PlantLoop:
         if not self._armed:
             self._wait_first_answer(now_ns)
             return
+        interval = None
         if self._last_tick is not None:
             interval = now_ns - self._last_tick
             self.jitter.add(abs(interval - self.period_ns))
-            if interval > 1.5 * self.period_ns:
+            if interval > 1.5 * self.period_ns and not self.cfg.jitter:
                 self.counts["overruns"] += 1
                 self.counts["missed_periods"] += int(round(interval / self.period_ns)) - 1
         self._last_tick = now_ns
         cmd = self._cmd
         # Fresh: it answers the state stepped from (however long ago it came: a stalled
-        # process stalls its sim time too), or it came within the watchdog timeout.
-        fresh = cmd is not None and (cmd[1] == self.stamp_ns
+        # process stalls its sim time too), or it came within the watchdog timeout. A
+        # driver (hardware style) knows only the second.
+        fresh = cmd is not None and ((cmd[1] == self.stamp_ns and not self.clock_stamps)
                                      or now_ns - cmd[2] <= self.cfg.watchdog_timeout_ns)
         if fresh:
             u = cmd[0]
-            lag = (self.stamp_ns - cmd[1]) // self.period_ns
+            lag = self._lag(cmd[1])
             self.lag_counts[min(int(lag), 10)] += 1
             if self._watchdog:
                 self._watchdog = False
@@ -320,7 +378,22 @@ class PlantLoop:
                 self.counts["watchdog_trips"] += 1
                 self.sink.log("warning", "watchdog: torque zeroed (no fresh command for "
                               f"{self.cfg.watchdog_timeout_ns * 1e-9:g} s)")
-        self._advance(u, now_ns)
+        if self.clock_stamps:
+            dt = self.dt if interval is None else interval * 1e-9
+            self._advance(u, now_ns, dt=min(max(dt, 0.1 * self.dt), 10.0 * self.dt))
+        else:
+            self._advance(u, now_ns)
+
+    def _lag(self, cmd_stamp_ns) -> int:
+        """Periods between the state stepped from and the one the command answers."""
+        if not self.clock_stamps:
+            return (self.stamp_ns - cmd_stamp_ns) // self.period_ns
+        back = 0  # hardware style: count the published states newer than the command's
+        for s in reversed(self._pub_wall):
+            if s <= cmd_stamp_ns:
+                break
+            back += 1
+        return back
 
     def _wait_first_answer(self, now_ns):
         """Realtime before the first answer: resend state 0, stall after the start-up time."""
@@ -358,7 +431,7 @@ class PlantLoop:
             out[i] = prev + step
         return out
 
-    def _advance(self, u_cmd, now_ns):
+    def _advance(self, u_cmd, now_ns, dt=None):
         if u_cmd is None:
             u = np.zeros(2)
         else:
@@ -376,21 +449,48 @@ class PlantLoop:
                           f"slew-rate limit for {env.slew_limited_s:g} s (the loop is "
                           "bounded only by the actuator)", now_ns)
                 return
+        h = self.dt if dt is None else dt
         try:
             with np.errstate(over="ignore", invalid="ignore"):
-                x = self.sim.step(u, self.dt)
+                if dt is None:
+                    x = self.sim.step(u, h)
+                else:  # hardware style: the measured interval, with enough RK4 substeps
+                    keep = self.sim.substeps
+                    self.sim.substeps = max(keep, self.sim.min_substeps(h))
+                    try:
+                        x = self.sim.step(u, h)
+                    finally:
+                        self.sim.substeps = keep
         except (FloatingPointError, np.linalg.LinAlgError, ValueError) as exc:
             self._end("diverged", f"simulation: {exc}", now_ns)
             return
         self.u_applied = u
         self.k += 1
+        self.t_sim += h
         self.counts["steps"] += 1
         reason = self.cfg.envelope.check_state(x, self.modes, self.sim.tip_deflections(x))
-        self._publish(now_ns)
+        if self.clock_stamps:
+            self._stamp = now_ns + self.stamp_offset_ns
+            if self._rng.random() < self.cfg.drop_rate:
+                self.counts["dropped"] += 1  # stepped, not published
+            else:
+                self._publish(now_ns)
+                if self._rng.random() < self.cfg.repeat_rate:
+                    self.counts["repeated"] += 1
+                    self._publish(now_ns, resend=True)
+        else:
+            self._publish(now_ns)
         if reason:
             self._end("diverged", reason, now_ns)
-        elif not self.lockstep and self.cfg.steps is not None and self.k >= self.cfg.steps:
+        elif not self.lockstep and self.cfg.steps is not None and self._ended_by_time():
             self._end("finished", "", now_ns)
+
+    def _ended_by_time(self) -> bool:
+        """Realtime: the run's duration is reached (hardware style: in sim time, the sum
+        of the measured intervals; else in periods)."""
+        if self.clock_stamps:
+            return self.t_sim >= self.cfg.steps * self.dt - 0.5 * self.dt
+        return self.k >= self.cfg.steps
 
     def _publish(self, now_ns, resend=False):
         self._last_pub_ns = now_ns
@@ -408,7 +508,7 @@ class PlantLoop:
             return
         self.status = outcome
         self.cause = cause
-        self.t_event_s = self.k * self.dt
+        self.t_event_s = self.t_sim if self.clock_stamps else self.k * self.dt
         self.t_end_ns = now_ns
         if outcome != "finished":
             self.u_applied = np.zeros(2)  # safe stop: no torque
@@ -434,7 +534,7 @@ class PlantLoop:
         end = self.t_end_ns if self.t_end_ns is not None else now_ns
         wall = ((end - self.t_start_ns) * 1e-9 if self.t_start_ns is not None
                 and end is not None else math.nan)
-        sim_t = self.k * self.dt
+        sim_t = self.t_sim if self.clock_stamps else self.k * self.dt
         periods = sum(self.lag_counts.values())
         lag0 = self.lag_counts.get(0, 0)
         lag1 = self.lag_counts.get(1, 0)
@@ -446,6 +546,7 @@ class PlantLoop:
             "steps_per_s": self.k / wall if wall and wall > 0 else math.nan,
             "published": c["published"], "resends": c["resends"], "stale": c["stale"],
             "future": c["future"], "after_end": c["after_end"],
+            "stamps": self.cfg.stamps, "dropped": c["dropped"], "repeated": c["repeated"],
             "watchdog_trips": c["watchdog_trips"], "watchdog_periods": c["watchdog_periods"],
             "overruns": c["overruns"], "missed_periods": c["missed_periods"],
             "slew_limited_fraction": (c["slew_limited"] / c["limited"] if c["limited"]

@@ -15,6 +15,12 @@ plant steps when the command stamped like its last state arrives. Realtime: a st
 steps it once per period with the newest command held. ``/clock`` is published every
 ``clock_period`` of sim time, the monitoring topics every ``monitor_period``.
 
+Hardware style (``stamps: clock``, realtime): the plant behaves as a real arm's driver (see
+:class:`flex_plant_sim.loop.PlantLoop`): it publishes from its start, stamps each state with
+its ROS clock, steps over the measured interval and applies the newest command; with
+``period_jitter``, ``drop_rate`` and ``repeat_rate`` it misbehaves as drivers do. It
+publishes no ``/clock`` (a driver does not). ``theta0`` is the arm's initial posture.
+
 Faults: a stack node's diagnostics at ERROR level ("fault: ...", e.g. the slow controller's
 tracking envelope) end the run as diverged. The run ends with exit code 0 (finished),
 3 (diverged: the envelope was left; a safe stop) or 4 (stalled), when
@@ -27,6 +33,7 @@ import collections
 import sys
 import time
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PointStamped
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -51,6 +58,7 @@ from .loop import LoopConfig, PlantLoop
 from .markers import arm_marker_array
 from .model import ArmModel
 from .sim import Simulator
+from .types import state_slices
 
 __all__ = ["PlantNode", "main"]
 
@@ -76,7 +84,12 @@ class PlantNode(FlexNode):
             self.get_logger().warning(f"substeps {self.sim.substeps} too few for a "
                                       f"{self.control_period:g} s period: using {needed}")
             self.sim.substeps = needed
-        self.sim.reset()
+        x0 = np.zeros(self.sim.model.nx)
+        theta0 = np.asarray(self.p("theta0"), dtype=float)
+        sl = state_slices(params.modes)
+        x0[sl["theta"]] = theta0
+        x0[sl["alpha"]] = theta0  # at rest, δ = 0
+        self.sim.reset(x0)
         d = self.p("duration")
         ns = lambda name: int(round(self.p(name) * 1e9))  # noqa: E731
         self.loop = PlantLoop(self.sim, LoopConfig(
@@ -85,7 +98,10 @@ class PlantNode(FlexNode):
             resend_timeout_ns=ns("resend_timeout"), stall_timeout_ns=ns("stall_timeout"),
             watchdog_timeout_ns=ns("watchdog_timeout"), start_delay_ns=ns("start_delay"),
             torque_max=params.torque_max, torque_rate_max=params.torque_rate_max,
-            envelope=Envelope.from_params(params, self.p("tracking_error_max"))), self)
+            envelope=Envelope.from_params(params, self.p("tracking_error_max")),
+            stamps=self.p("stamps"), jitter=self.p("period_jitter"),
+            drop_rate=self.p("drop_rate"), repeat_rate=self.p("repeat_rate"),
+            seed=self.p("driver_seed")), self)
         self.packer = StatePacker(params.modes, params.k_s)
         self.deflection_packer = DeflectionPacker(params.modes, self.sim.tip_deflections)
         self._point = PointStampedLayout("base")
@@ -132,7 +148,11 @@ class PlantNode(FlexNode):
     def _supervise(self):
         now = self.now_ns()
         if self.loop.status == "waiting":
-            self.loop.on_graph(self.missing(), now)
+            if self.loop.clock_stamps:  # a driver: no handshake, its clock's stamps
+                self.loop.stamp_offset_ns = self.get_clock().now().nanoseconds - now
+                self.loop.start(now)
+            else:
+                self.loop.on_graph(self.missing(), now)
             if self.loop.running and not self.lockstep:
                 self._ticker = self.create_timer(self.control_period, self._tick,
                                                  clock=self.steady)
@@ -141,6 +161,8 @@ class PlantNode(FlexNode):
 
     def _tick(self):
         self.loop.tick(self.now_ns())
+        if self.loop.cfg.jitter and self._ticker is not None:
+            self._ticker.timer_period_ns = self.loop.next_period_ns()
 
     def _on_diagnostics(self, msg):
         for peer, reason in self.peers.update(msg):
@@ -181,7 +203,7 @@ class PlantNode(FlexNode):
         self.state_pub.publish(self.packer.encode(x, u_applied, stamp_ns))
         if resend:
             return
-        if k % self._clock_every == 0:
+        if k % self._clock_every == 0 and not self.loop.clock_stamps:
             self.clock_pub.publish(clock_bytes(stamp_ns))
         if k % self._monitor_every == 0:  # serialized too: the chained bag writes the bytes
             self.tip1_pub.publish(self._point.encode(stamp_ns,
@@ -251,7 +273,8 @@ class PlantNode(FlexNode):
         x = self.sim.x
         values = [(k, s[k]) for k in ("steps", "sim_time_s", "rtf", "stale", "future",
                                       "resends", "overruns", "missed_periods",
-                                      "watchdog_trips", "on_time", "within_two")]
+                                      "watchdog_trips", "on_time", "within_two", "stamps",
+                                      "dropped", "repeated")]
         values += [("latency_p50_ms", lat["p50"]), ("latency_p99_ms", lat["p99"]),
                    ("latency_max_ms", lat["max"]), ("energy_J", self.sim.energy(x)),
                    ("torque_max", self.model.params.torque_max),

@@ -34,8 +34,9 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
+from flex_msgs_util.managed import PairingNode
 from flex_msgs_util.names import DEFAULT_GAINS, FEEDBACK, GAIN_SETS, JOINTS, SLOW_CONTROLLERS
-from flex_msgs_util.node import PairingNode, run_node, source_param
+from flex_msgs_util.node import run_node, source_param
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import MONITOR_QOS, control_qos
 from flex_msgs_util.wire import JointStateLayout, torque_layout
@@ -73,6 +74,7 @@ class SlowControllerNode(PairingNode):
               source_param("joint_states"), source_param("reference"))
     slots = ("state", "reference")
     primary = "state"
+    watch_slot = "state"
 
     def __init__(self, node_name="slow_controller", **kwargs):
         super().__init__(node_name, **kwargs)
@@ -116,8 +118,19 @@ class SlowControllerNode(PairingNode):
         copy.deepcopy(self.controller).step(SensorView(state, self.feedback), ref,
                                             self.control_period)
 
+    def activate(self):
+        self._origin_ns = None  # the first state after activation: motion time 0
+
+    def restart(self, slot, stamp_ns, last_ns):
+        super().restart(slot, stamp_ns, last_ns)
+        self._origin_ns = None
+
     def _t(self, stamp_ns):
-        return sample_time(stamp_ns, self.period_ns, self.control_period)
+        """Motion time [s] of a stamp (from the first state after activation; it labels
+        the state and the fault messages, the laws use ``control_period``)."""
+        if getattr(self, "_origin_ns", None) is None:
+            self._origin_ns = stamp_ns
+        return sample_time(stamp_ns - self._origin_ns, self.period_ns, self.control_period)
 
     def _state(self, data, stamp_ns):
         x = self._state_reader.read(data)[1]

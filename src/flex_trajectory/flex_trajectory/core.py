@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["QuinticTrajectory", "Reference", "paper_scenario"]
+__all__ = ["HoldTrajectory", "QuinticTrajectory", "Reference", "paper_scenario"]
 
 
 def _check(value, name, shape=None, positive=False):
@@ -221,6 +221,17 @@ class QuinticTrajectory:
         dd_blend = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s)
         return Reference._trusted(t, self._theta0 + blend * delta, (d_blend / td) * delta,
                                   (dd_blend / td**2) * delta)
+
+
+class HoldTrajectory(QuinticTrajectory):
+    """Hold the link angles ``theta`` [rad]: zero velocity and acceleration at every time.
+
+    A quintic from ``theta`` to itself (Δ = 0: the samples are ``theta`` exactly, and its
+    program is a kind-0 program that every compiled loop samples).
+    """
+
+    def __init__(self, theta, *, compiled: bool | None = None):
+        super().__init__(theta, theta, 1.0, compiled=compiled)
 
 
 def paper_scenario() -> QuinticTrajectory:

@@ -9,6 +9,8 @@ window into a live graph. They use rclpy's graph API and the standard parameter 
 * :func:`topic_list`, :func:`topic_info`, :func:`topic_hz`, :func:`topic_echo`
 * :func:`node_list`, :func:`node_info`
 * :func:`param_list`, :func:`param_get`, :func:`param_set`, :func:`param_dump`
+* :func:`lifecycle_list`, :func:`lifecycle_get`, :func:`lifecycle_set` (the lifecycle
+  services of ``rclpy.lifecycle`` nodes)
 * ``format_*``: the human-readable text of each result, in the ``ros2`` layout.
 
 Every function works through a hidden tool node (``_flexarm_<tool>_<pid>_<n>``, not shown by
@@ -42,6 +44,7 @@ from .errors import (
     UsageError,
     WaitTimeoutError,
 )
+from .lifecycle import TRANSITION_LABELS, lifecycle_get, lifecycle_list, lifecycle_set
 from .nodes import format_node_info, format_node_list, node_info, node_list
 from .parameters import (
     format_param_dump,
@@ -62,6 +65,7 @@ __all__ = [
     "DEFAULT_SETTLE",
     "DEFAULT_WAIT",
     "DEFAULT_WINDOW",
+    "TRANSITION_LABELS",
     "IntrospectError",
     "NotFoundError",
     "ParameterRefusedError",
@@ -75,6 +79,9 @@ __all__ = [
     "format_param_list",
     "format_topic_info",
     "format_topic_list",
+    "lifecycle_get",
+    "lifecycle_list",
+    "lifecycle_set",
     "node_info",
     "node_list",
     "param_dump",
