@@ -1,6 +1,6 @@
 """``flexarm``: one command for the experiment, the ROS tools and the analyses.
 
-Conventions (README, "Command line"): every command prints a short human summary on stdout;
+Conventions (docs/RUNNING.md, "Commands"): every command prints a short human summary on stdout;
 ``--json`` prints machine output with a stable schema instead; progress and logs go to
 stderr (``--quiet`` silences progress). A bad argument, file or value stops with one line
 ``flexarm: error: ...`` naming it and what is expected, exit code 2, never a traceback.
@@ -16,7 +16,15 @@ import sys
 
 from .common import EXIT, HelpFormatter, Parser, UserError, err
 
-__all__ = ["EXIT", "UserError", "build_parser", "main"]
+__all__ = ["DESCRIPTION", "EPILOG", "EXIT", "UserError", "build_parser", "main"]
+
+#: What ``flexarm --help`` says above and below the commands: plain text (argparse prints
+#: it as it is, so no reStructuredText markup from the module docstring).
+DESCRIPTION = "flexarm: one command for the experiment, the ROS tools and the analyses."
+EPILOG = ("Each command has --help. Every command prints a short summary on stdout, --json "
+          "prints machine output instead, progress goes to stderr (--quiet silences it). "
+          "Exit codes: 0 ok, 1 failure, 2 usage or input error, 3 the run diverged, 4 the "
+          "run stalled, 124 timeout, 130 interrupted. Reference: docs/RUNNING.md.")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,8 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
     from . import run as cli_run
     from . import study as cli_study
 
-    ap = Parser(prog="flexarm", description=__doc__.splitlines()[0],
-                epilog="Each command has --help.", formatter_class=HelpFormatter)
+    ap = Parser(prog="flexarm", description=DESCRIPTION, epilog=EPILOG,
+                formatter_class=HelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     cli_run.add_commands(sub)
     try:

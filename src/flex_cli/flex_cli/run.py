@@ -106,7 +106,7 @@ def add_commands(sub) -> None:
     p.add_argument("--controller", choices=["snhc", "sclc"], default="snhc",
                    help="SNHC (NN + H∞) or SCLC (computed torque + LQR)")
     p.add_argument("--gains", choices=GAIN_SETS, default=DEFAULT_GAINS,
-                   help="controller parameter set (README: 'paper', 'tuned', 'residual')")
+                   help="controller parameter set (docs/PARAMETER_SETS.md)")
     p.add_argument("--mode", choices=MODES, default="lockstep", help="timing mode")
     p.add_argument("--deployment", choices=DEPLOYMENTS, default="separate",
                    help="process per node, all in one process, or one chained loop")
