@@ -1,9 +1,10 @@
 """``flexarm``: one command for the experiment, the ROS tools and the analyses.
 
-Conventions (docs/RUNNING.md, "Commands"): every command prints a short human summary on stdout;
-``--json`` prints machine output with a stable schema instead; progress and logs go to
-stderr (``--quiet`` silences progress). A bad argument, file or value stops with one line
-``flexarm: error: ...`` naming it and what is expected, exit code 2, never a traceback.
+Conventions (docs/RUNNING.md, "Commands"): every command prints a short human summary on
+stdout; ``--json`` (where a command has it) prints machine output with a stable schema
+instead; progress and logs go to stderr (``--quiet`` silences progress). A bad argument,
+file or value stops with one line ``flexarm: error: ...`` naming it and what is expected,
+exit code 2, never a traceback.
 Exit codes: 0 ok, 1 failure, 2 usage or input error, 3 the run diverged (left its
 envelope), 4 the run stalled, 124 timeout, 130 interrupted.
 """
@@ -21,8 +22,9 @@ __all__ = ["DESCRIPTION", "EPILOG", "EXIT", "UserError", "build_parser", "main"]
 #: What ``flexarm --help`` says above and below the commands: plain text (argparse prints
 #: it as it is, so no reStructuredText markup from the module docstring).
 DESCRIPTION = "flexarm: one command for the experiment, the ROS tools and the analyses."
-EPILOG = ("Each command has --help. Every command prints a short summary on stdout, --json "
-          "prints machine output instead, progress goes to stderr (--quiet silences it). "
+EPILOG = ("Each command has --help. Every command prints a short summary on stdout; --json "
+          "(where a command has it) prints machine output instead; progress goes to stderr "
+          "(--quiet silences it). "
           "Exit codes: 0 ok, 1 failure, 2 usage or input error, 3 the run diverged, 4 the "
           "run stalled, 124 timeout, 130 interrupted. Reference: docs/RUNNING.md.")
 
