@@ -5,6 +5,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -384,6 +385,40 @@ def test_fast_controller_matches_state_and_slow_torque_by_stamp(ros_context, har
     status = fast.publish_diagnostics().status[0]
     assert _values(status)["controller"] == "lqr" and _values(status)["gamma"] == "nan"
     assert status.level == DiagnosticStatus.OK  # a byte, not an int (that serializes junk)
+
+
+def test_trajectory_node_loads_its_kernel_at_start_up_not_on_state_0():
+    """The trajectory's first sample loads its numba kernel from the on-disk cache (1.0-1.8 s
+    measured in a fresh process); paid on state 0, it delayed the answer past the plant's
+    0.5 s resend timeout, so every lockstep run published and recorded state 0 twice. The
+    node pays it in ``setup`` (``warm_up``). A fresh process: in this one another test may
+    have loaded the kernel already."""
+    from flex_trajectory import kernels
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba is not installed: no kernel to load")
+    code = textwrap.dedent("""
+        import rclpy, rclpy.context
+        from flex_trajectory import kernels
+        from flex_trajectory.node import TrajectoryNode
+        ctx = rclpy.context.Context()
+        rclpy.init(context=ctx)
+        try:
+            before = len(kernels.quintic_into.signatures)
+            node = TrajectoryNode(context=ctx, keep_history=True)
+            after = len(kernels.quintic_into.signatures)
+            print(before, after, node.counts["processed"], len(node.history),
+                  node.last_stamp_ns)
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=ctx)
+    """)
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"}
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    # no kernel before the node, one after it, and the warm-up left no trace in the node
+    assert res.stdout.split() == ["0", "1", "0", "0", "None"], res.stdout + res.stderr[-2000:]
 
 
 def test_trajectory_answers_each_state_at_its_stamp(ros_context, harness):

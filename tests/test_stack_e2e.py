@@ -11,6 +11,7 @@ In-process runs use a private context with discovery off (:func:`private_context
 other process on the machine can reach them.
 """
 
+import collections
 import contextlib
 import functools
 import json
@@ -322,6 +323,14 @@ def test_run_script_lockstep_records_every_topic(tmp_path):
                 msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
     for topic, values in stamps.items():
         assert sorted(set(values)) == [k * 10**6 for k in range(steps + 1)], topic
+    # Each state is on the wire once; a state is there again only after a resend the plant
+    # logs, and never state 0: the nodes pay their one-off start-up costs (the first call
+    # into each numba kernel, up to 1.8 s) before the handshake, so the first answer comes
+    # well within the 0.5 s resend timeout (it used to be recorded twice in every run).
+    resent = [int(k) for k in re.findall(r"no answer to state (\d+) ", plant_log)]
+    assert 0 not in resent, plant_log
+    assert collections.Counter(stamps["/joint_states"]) == {
+        k * 10**6: 1 + resent.count(k) for k in range(steps + 1)}
 
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory

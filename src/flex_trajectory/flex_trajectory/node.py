@@ -54,6 +54,10 @@ class TrajectoryNode(FlexNode):
 
     def setup(self):
         self.trajectory = self._build({})
+        # The first sample loads the numba kernel from its cache (1.0-1.8 s measured): paid
+        # on state 0 it outlasted the plant's resend timeout, and every lockstep run sent
+        # and recorded state 0 twice. A fresh copy samples, so the node's state is untouched.
+        self.warm_up("the trajectory", lambda: self._build({}).sample(0.0))
         for name in ("theta0", "thetaf", "duration_s"):
             self.on_parameter(name, lambda v, n=name: self._rebuild(n, v),
                               lambda v, n=name: self._check(n, v))
