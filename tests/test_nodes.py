@@ -516,6 +516,60 @@ def test_bad_parameter_file_value_exits_2_with_one_line(tmp_path):
     assert "parameter 'torque_limit'" in text and "-3" in text
 
 
+#: Every executable whose main starts rclpy from ``--ros-args`` (setup.py entry points).
+ROS_EXECUTABLES = ["plant", "trajectory", "slow_controller", "fast_controller", "torque_summer",
+                   "recorder", "foxglove_bridge", "composed_stack", "chained_stack"]
+
+
+def _run_with_ros_args(exe, *ros_args, cwd):
+    path = Path(sys.executable).parent / exe
+    if not path.exists():
+        pytest.skip(f"{path} not installed")
+    return subprocess.run([str(path), "--ros-args", *ros_args], capture_output=True,
+                          text=True, timeout=120, env=_env(), cwd=cwd)
+
+
+def _assert_one_error_line(proc, exe, *needles):
+    """Exit code 2 and one line: an ERROR of the executable's logger naming the problem."""
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 2, text
+    lines = text.strip().splitlines()
+    assert len(lines) == 1, text
+    assert "[ERROR]" in lines[0] and f"[{exe}]" in lines[0], text
+    for needle in needles:
+        assert needle in lines[0], (needle, text)
+
+
+@pytest.mark.parametrize("exe", ROS_EXECUTABLES)
+def test_a_malformed_override_is_one_line_and_exit_2(exe, tmp_path):
+    proc = _run_with_ros_args(exe, "-p", "duration:=", cwd=tmp_path)
+    _assert_one_error_line(proc, exe, "'-p duration:='", "expected -p name:=value")
+
+
+MALFORMED_ROS_ARGS = {
+    "unknown flag": (["--bogus", "-x"], ["unknown", "--bogus -x"]),
+    "-p without a rule": (["-p"], ["-p", "expected -p name:=value"]),
+    "--param without :=": (["--param", "duration"], ["'--param duration'", "name:=value"]),
+    "a YAML value cut short": (["-p", "theta0:=[1,"], ["'-p theta0:=[1,'"]),
+    "--params-file without a path": (["--params-file"], ["--params-file", "expected"]),
+    "missing params file": (["--params-file", "{tmp}/missing.yaml"],
+                            ["{tmp}/missing.yaml", "no such file"]),
+    "malformed params file": (["--params-file", "{tmp}/bad.yaml"],
+                              ["{tmp}/bad.yaml", "line 1", "expected"]),
+    "a remap without :=": (["-r", "joint_states"], ["'-r joint_states'", "expected -r"]),
+    "an unknown log level": (["--log-level", "loud"], ["'--log-level loud'", "debug"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(MALFORMED_ROS_ARGS))
+def test_malformed_ros_args_are_one_line_and_exit_2(case, tmp_path):
+    (tmp_path / "bad.yaml").write_text("plant: [\n")
+    args, needles = MALFORMED_ROS_ARGS[case]
+    fill = lambda s: s.replace("{tmp}", str(tmp_path))  # noqa: E731
+    proc = _run_with_ros_args("plant", *map(fill, args), cwd=tmp_path)
+    _assert_one_error_line(proc, "plant", *map(fill, needles))
+
+
 @pytest.mark.parametrize("exe", ["plant", "trajectory", "slow_controller", "fast_controller",
                                  "torque_summer", "recorder"])
 def test_node_executables_print_help_and_exit(exe):

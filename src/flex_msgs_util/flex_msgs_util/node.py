@@ -17,8 +17,11 @@ command authority, pairing by stamp and ``main``.
 
 from __future__ import annotations
 
+import ast
 import collections
 import inspect
+import os
+import re
 import signal
 import sys
 import threading
@@ -44,16 +47,19 @@ from .wire import read_stamp
 __all__ = [
     "COMMON_PARAMS",
     "EXIT",
+    "ROS_ARG_FORMS",
     "FlexNode",
     "InfoCallback",
     "PairingNode",
     "PeerWatch",
+    "RosArgsError",
     "SourceGuard",
     "StampMatcher",
     "apply_realtime",
     "check_specs",
     "declare_specs",
     "graph_missing",
+    "init_ros",
     "make_executor",
     "node_help",
     "run_node",
@@ -86,7 +92,6 @@ def apply_realtime(priority: int, cpu: int, logger=None) -> str:
 
     Returns '' or the one-line reason why it was refused (also logged as a warning).
     """
-    import os
 
     problems = []
     if cpu is not None and cpu >= 0:
@@ -739,6 +744,95 @@ def one_line(exc) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+class RosArgsError(ValueError):
+    """rcl refused the ``--ros-args`` (or failed to start): one line naming the argument."""
+
+
+#: The expected form of each ``--ros-args`` flag, for the error texts.
+ROS_ARG_FORMS = {
+    "-p": "-p name:=value", "--param": "--param name:=value",
+    "--params-file": "--params-file FILE", "-r": "-r from:=to", "--remap": "--remap from:=to",
+    "-e": "-e PATH", "--enclave": "--enclave PATH",
+    "--log-level": "--log-level LEVEL or NAME:=LEVEL",
+    "--log-file-name": "--log-file-name NAME",
+}
+_LEVELS = "debug, info, warn, error, fatal"
+_PARAMS_FILE_FORM = ("a YAML mapping NODE (or /**): ros__parameters: {name: value}")
+_RCL_LOCATION = re.compile(r",?\s*at /\S+:\d+")
+
+
+def _ros_args_text(text: str) -> str:
+    """rcl's error text of a failed ``rcl_init`` as one line that names the argument and
+    the expected form (rcl's own text has C source locations and sometimes a newline)."""
+    text = " ".join(_RCL_LOCATION.sub("", text).split())
+    text = text.removeprefix("failed to initialize rcl: ")
+    detail = ""
+    if ". Error: " in text:
+        text, detail = text.split(". Error: ", 1)
+        detail = "" if detail == "error not set" else detail.rstrip(". ")
+    m = re.fullmatch(r"Couldn't parse trailing (?:log level flag: ')?(\S+?)'? flag\b.*", text)
+    if m:
+        flag = m.group(1)
+        return (f"bad --ros-args: {flag} without its argument (expected "
+                f"{ROS_ARG_FORMS.get(flag, flag + ' VALUE')})")
+    m = re.fullmatch(r"Couldn't parse params file: '--params-file (.*)'", text)
+    if m:
+        path = m.group(1)
+        if not os.path.exists(path):
+            return f"bad --ros-args: --params-file {path}: no such file"
+        why = f" ({detail})" if detail else ""
+        return (f"bad --ros-args: --params-file {path}: not a parameters file{why}; expected "
+                f"{_PARAMS_FILE_FORM}")
+    m = re.fullmatch(r"Couldn't parse (parameter override|remap) rule: '(\S+) (.*)'", text)
+    if m:  # (rcl's detail is its lexer's state: nothing a user can act on)
+        flag = m.group(2)
+        return (f"bad --ros-args: '{flag} {m.group(3)}': not a {m.group(1)}; expected "
+                f"{ROS_ARG_FORMS.get(flag, flag)}"
+                + (" (the value in YAML)" if m.group(1) == "parameter override" else ""))
+    m = re.fullmatch(r"Couldn't parse log level: '(.*)'", text)
+    if m:
+        return (f"bad --ros-args: '{m.group(1)}': not a log level; expected "
+                f"{ROS_ARG_FORMS['--log-level']}, LEVEL one of {_LEVELS}")
+    return f"ROS could not start: {text}" + (f" ({detail})" if detail else "")
+
+
+def init_ros(args=None, **kwargs) -> None:
+    """``rclpy.init(args=args, **kwargs)`` with malformed ``--ros-args`` as one line.
+
+    rcl parses ``--ros-args`` inside ``rclpy.init``: a malformed one (``-p name:=``, an
+    unknown flag, ``-p`` without a rule, a missing or malformed ``--params-file``) raised
+    an rcl traceback, and rcl also logged "Failed to parse global arguments" on its own
+    logger. This raises :class:`RosArgsError` with one line naming the argument and the
+    form rcl expects, and keeps rcl's extra line quiet (its logger at FATAL during the
+    call; restored unless the arguments set its level).
+
+    Raises
+    ------
+    RosArgsError
+        rcl refused the arguments or failed to start (the text says which).
+    """
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.logging import LoggingSeverity, get_logger_level, set_logger_level
+
+    before = get_logger_level("rcl")
+    set_logger_level("rcl", LoggingSeverity.FATAL)
+    try:
+        rclpy.init(args=args, **kwargs)
+    except _rclpy.UnknownROSArgsError as exc:
+        try:
+            unknown = " ".join(ast.literal_eval(str(exc)))
+        except (ValueError, SyntaxError, TypeError):
+            unknown = str(exc)
+        raise RosArgsError(f"bad --ros-args: unknown argument(s) {unknown} (expected "
+                           "-p/--param name:=value, --params-file FILE, -r/--remap "
+                           "from:=to, --log-level LEVEL, -e/--enclave PATH)") from None
+    except _rclpy.RCLError as exc:
+        raise RosArgsError(_ros_args_text(str(exc))) from None
+    finally:
+        if get_logger_level("rcl") == LoggingSeverity.FATAL:
+            set_logger_level("rcl", before)
+
+
 def make_executor(kind: str = "events", context=None):
     """A ``SingleThreadedExecutor`` (``'single'``) or the ``EventsExecutor`` (``'events'``).
 
@@ -774,7 +868,8 @@ def run_node(factory, name: str, args=None) -> int:
 
     A signal during construction (the fast controller's gain schedule takes seconds) stops
     at once; afterwards it ends the spin loop within 0.1 s plus the running callback. A
-    configuration error is logged as one line and gives exit code 2, without a traceback.
+    configuration error (a bad parameter, malformed ``--ros-args``: :func:`init_ros`) is
+    logged as one line and gives exit code 2, without a traceback.
 
     Parameters
     ----------
@@ -801,7 +896,11 @@ def run_node(factory, name: str, args=None) -> int:
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     node = executor = None
     try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            init_ros(args, signal_handler_options=SignalHandlerOptions.NO)
+        except RosArgsError as exc:
+            rclpy.logging.get_logger(name).error(str(exc))
+            return EXIT["config"]
         rclpy.logging.get_logger(name).info("starting (a signal now stops at once)")
         try:
             node = factory()
