@@ -22,7 +22,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from flex_msgs_util.names import NODES, RECORDER
-from flex_msgs_util.node import CONFIG_ERRORS, EXIT, make_executor, one_line
+from flex_msgs_util.node import CONFIG_ERRORS, EXIT, init_ros, make_executor, one_line
 
 from .config import node_classes, run_overrides
 from .samples import Samples
@@ -185,10 +185,10 @@ def process_main(name: str, args, body, *, chained: bool = False) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     nodes, ex, cleanup = {}, None, []
     try:
         try:
+            init_ros(args, signal_handler_options=SignalHandlerOptions.NO)  # RosArgsError
             nodes = build_nodes(None, chained=chained)
         except CONFIG_ERRORS as exc:
             rclpy.logging.get_logger(name).error(one_line(exc))
