@@ -44,6 +44,14 @@ Errors
     ``metadata.yaml``) raises :class:`BagError` (a ValueError) or FileNotFoundError with a
     one-line text naming the path or field and what was expected.
 
+Undecodable messages
+    A bag records what the wire carried, which may include bytes that are no valid CDR of
+    the topic's type (a foreign publisher's malformed message). They are kept as recorded
+    (:meth:`BagReader.messages`, :func:`play`); :meth:`BagReader.decoded_messages`, which
+    every reader of the stack builds on, skips and counts them
+    (:attr:`BagReader.undecodable`) and logs one warning line per pass that found new
+    ones; :func:`bag_info` counts them per topic (``undecodable``) and in total.
+
 Nothing here imports ``rclpy`` at module level: :class:`BagWriter`, :class:`BagReader`,
 :func:`bag_info` and :func:`reindex` work without ROS; :meth:`BagReader.deserialize` and
 :func:`play` import it when called.

@@ -5,7 +5,9 @@ their summary, unfinished ones with the stream reader), :func:`bag_info` and
 
 from __future__ import annotations
 
+import collections
 import heapq
+import logging
 import os
 import struct
 import time
@@ -17,9 +19,13 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 
-from ..msgs import get_message_class
+from ..msgs import MessageError, get_message_class
 from .errors import BagError, _one_line
 from .metadata import METADATA_FILE, _load_metadata
+
+#: The logger of the one warning line about undecodable messages (Python's last-resort
+#: handler prints it to stderr as is when the application configured no logging).
+LOG = logging.getLogger("flex_msgs_util.bag")
 
 _MAGIC = b"\x89MCAP0\r\n"
 # What a truncated or corrupt MCAP file raises inside the mcap library.
@@ -239,6 +245,14 @@ class BagReader:
     (writer killed) is scanned with ``mcap.stream_reader.StreamReader`` up to its last
     complete chunk, and :attr:`complete` is False.
 
+    Undecodable messages
+        A bag records what the wire carried, which can include bytes that are no valid CDR
+        of the topic's type (a foreign publisher's malformed message). :meth:`decoded_messages`
+        skips each such message, counts it in :attr:`undecodable` (per topic; a message is
+        counted once however often it is read) and, at the end of a pass that found new
+        ones, logs one warning line ("bag X: N undecodable messages skipped (...)") on
+        :data:`LOG`. :meth:`messages` yields the raw bytes of every message, as recorded.
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -262,6 +276,8 @@ class BagReader:
         self.files = files
         self._files = [_McapFile(f) for f in files]
         self._topics = self._collect_topics()
+        self._skipped: dict[str, set[int]] = {}  # topic -> indexes (in the topic) skipped
+        self._warned = 0  # undecodable messages already named in a warning
 
     def _collect_topics(self):
         topics: dict[str, dict] = {}
@@ -344,15 +360,107 @@ class BagReader:
 
     @staticmethod
     def deserialize(data, type_name):
-        """Deserialize CDR bytes into a message of ``type_name`` (imports rclpy)."""
+        """Deserialize CDR bytes into a message of ``type_name`` (imports rclpy).
+
+        Raises
+        ------
+        MessageError
+            ``type_name`` is not importable.
+        RuntimeError
+            rclpy's ``RMWError`` ("failed to deserialize ROS message"): the bytes are no
+            valid CDR of the type.
+        """
         from rclpy.serialization import deserialize_message
 
         return deserialize_message(bytes(data), get_message_class(type_name))
 
-    def decoded_messages(self, topics=None):
-        """Like :meth:`messages` but yield ``(topic, message, log_time_ns)``."""
+    @property
+    def undecodable(self) -> dict[str, int]:
+        """Undecodable messages found so far, per topic (only topics that have some).
+
+        Counted by :meth:`decoded_messages` and :meth:`check_decoding` over what they have
+        read; each message once, however often it was read."""
+        return {t: len(v) for t, v in sorted(self._skipped.items()) if v}
+
+    @property
+    def undecodable_count(self) -> int:
+        """Total of :attr:`undecodable`."""
+        return sum(len(v) for v in self._skipped.values())
+
+    def _decode(self, topics):
+        """Yield ``(topic, message or None, log_time_ns)``; None for an undecodable message,
+        which is counted. A topic of a type that is not importable raises MessageError."""
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        from rclpy.serialization import deserialize_message
+
+        classes, index = {}, collections.Counter()
         for m in self.messages(topics):
-            yield m.topic, self.deserialize(m.data, m.type_name), m.log_time_ns
+            k = index[m.topic]
+            index[m.topic] += 1
+            cls = classes.get(m.type_name)
+            if cls is None:
+                cls = classes[m.type_name] = get_message_class(m.type_name)
+            try:
+                msg = deserialize_message(m.data, cls)
+            except _rclpy.RMWError:  # rmw's CDR reader refused the bytes
+                self._skipped.setdefault(m.topic, set()).add(k)
+                yield m.topic, None, m.log_time_ns
+                continue
+            yield m.topic, msg, m.log_time_ns
+
+    def _warn_undecodable(self):
+        total = self.undecodable_count
+        if total > self._warned:
+            self._warned = total
+            per_topic = ", ".join(f"{t}: {n}" for t, n in self.undecodable.items())
+            LOG.warning("bag %s: %d undecodable message%s skipped (%s; bytes that are no "
+                        "valid CDR of the topic's type)", self.path, total,
+                        "" if total == 1 else "s", per_topic)
+
+    def decoded_messages(self, topics=None):
+        """Like :meth:`messages` but yield ``(topic, message, log_time_ns)``.
+
+        Undecodable messages are skipped and counted (see the class); the pass ends with
+        one warning line if it found any not counted before.
+
+        Raises
+        ------
+        BagError
+            A topic not in the bag.
+        MessageError
+            A wanted topic's type is not importable (no message of it can be decoded).
+        """
+        try:
+            for topic, msg, log_time_ns in self._decode(topics):
+                if msg is not None:
+                    yield topic, msg, log_time_ns
+        finally:
+            self._warn_undecodable()
+
+    def check_decoding(self, topics=None) -> dict[str, int | None]:
+        """Decode every message of ``topics`` (default all) and count the undecodable ones.
+
+        No warning is logged (the caller reports the counts).
+
+        Returns
+        -------
+        dict
+            Topic -> undecodable messages; None for a topic whose type is not importable
+            here (its messages cannot be checked).
+        """
+        selected = self._select(topics)
+        names = sorted(self._topics if selected is None else selected)
+        known = []
+        for name in names:
+            try:
+                get_message_class(self._topics[name]["type"])
+            except MessageError:
+                continue
+            known.append(name)
+        if known:
+            for _ in self._decode(known):
+                pass
+        return {n: (len(self._skipped.get(n, ())) if n in known else None) for n in names}
 
     def __enter__(self):
         return self
@@ -361,19 +469,30 @@ class BagReader:
         return False
 
 
-def bag_info(path):
-    """Summarise a bag: files, duration, start/end, per-topic type, count and frequency.
+def bag_info(path, check_decoding=True):
+    """Summarise a bag: files, duration, start/end, per-topic type, count and frequency,
+    and how many messages cannot be decoded.
 
     Times are the recorded log times (sim time for the recorder's default ``log_time``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+    check_decoding : bool
+        Decode every message (with rclpy) to count the undecodable ones, what every reader
+        of :meth:`BagReader.decoded_messages` skips (about 60 µs per message). False, or
+        rclpy not importable: the counts are None.
 
     Returns
     -------
     dict
         Keys ``path``, ``files``, ``size_bytes``, ``complete``, ``storage_identifier``,
-        ``message_count``, ``start_ns``, ``end_ns``, ``duration_ns``, ``duration_s`` and
-        ``topics`` (name -> ``{type, count, frequency_hz, offered_qos_profiles}``).
-        Frequency is ``(count - 1) / (last - first log time)``, None for fewer than 2
-        messages. Times are None for an empty bag.
+        ``message_count`` (every recorded message), ``undecodable_count``, ``start_ns``,
+        ``end_ns``, ``duration_ns``, ``duration_s`` and ``topics`` (name -> ``{type, count,
+        undecodable, frequency_hz, offered_qos_profiles}``). Frequency is
+        ``(count - 1) / (last - first log time)``, None for fewer than 2 messages. Times
+        are None for an empty bag. ``undecodable`` is None for a topic whose type is not
+        importable; ``undecodable_count`` sums the others (None if none was checked).
 
     Raises
     ------
@@ -385,13 +504,21 @@ def bag_info(path):
     for m in reader.messages():
         first.setdefault(m.topic, m.log_time_ns)
         last[m.topic] = m.log_time_ns
+    undecodable = {}
+    if check_decoding:
+        try:
+            undecodable = reader.check_decoding()
+        except ImportError:  # no rclpy here: nothing can be decoded, nothing is counted
+            undecodable = {}
     topics = {}
     for t in reader.topics():
         freq = None
         if t.count > 1 and last.get(t.name, 0) > first.get(t.name, 0):
             freq = (t.count - 1) / ((last[t.name] - first[t.name]) * 1e-9)
-        topics[t.name] = {"type": t.type, "count": t.count, "frequency_hz": freq,
+        topics[t.name] = {"type": t.type, "count": t.count,
+                          "undecodable": undecodable.get(t.name), "frequency_hz": freq,
                           "offered_qos_profiles": reader.offered_qos_profiles(t.name)}
+    checked = [t["undecodable"] for t in topics.values() if t["undecodable"] is not None]
     start = min(first.values()) if first else None
     end = max(last.values()) if last else None
     duration = (end - start) if first else 0
@@ -402,6 +529,7 @@ def bag_info(path):
         "complete": reader.complete,
         "storage_identifier": "mcap",
         "message_count": sum(t["count"] for t in topics.values()),
+        "undecodable_count": sum(checked) if checked else None,
         "start_ns": start,
         "end_ns": end,
         "duration_ns": duration,
@@ -440,12 +568,23 @@ def format_bag_info(info):
         f"End:               {_fmt_time(info['end_ns'])}",
         f"Messages:          {info['message_count']}",
     ]
+    bad = info.get("undecodable_count")
+    if bad is None:
+        lines.append("Undecodable:       not checked")
+    else:
+        lines.append(f"Undecodable:       {bad}" + (" (skipped by the readers: bytes that are "
+                                                    "no valid CDR of the topic's type)"
+                                                    if bad else ""))
     prefix = "Topic information: "
     if not info["topics"]:
         lines.append(prefix)
     for i, (name, t) in enumerate(sorted(info["topics"].items())):
         freq = "-" if t["frequency_hz"] is None else f"{t['frequency_hz']:.3f} Hz"
+        n_bad = t.get("undecodable")
+        bad_text = ("" if n_bad == 0 or (n_bad is None and bad is None)
+                    else " | Undecodable: not checked (type not installed)" if n_bad is None
+                    else f" | Undecodable: {n_bad}")
         lines.append(f"{prefix if i == 0 else ' ' * len(prefix)}Topic: {name} | "
-                     f"Type: {t['type']} | Count: {t['count']} | Frequency: {freq} | "
-                     "Serialization Format: cdr")
+                     f"Type: {t['type']} | Count: {t['count']}{bad_text} | Frequency: {freq} "
+                     "| Serialization Format: cdr")
     return "\n".join(lines)
