@@ -8,6 +8,7 @@ bytes, as a recorder would have written them), and a clean /reference.
 
 import json
 import logging
+import os
 
 import pytest
 
@@ -36,10 +37,18 @@ def _state(i):
                             stamp_ns=1_000_000 * i)
 
 
+def _many_names():
+    """A JointState with the stack's 14 names, cut inside its names: the C typesupport
+    prints "sequence size exceeds remaining buffer" before rclpy raises."""
+    names = [f"joint{i}_link_mode_{j}" for i in (1, 2) for j in range(7)]
+    return serialize(pack_joint_state(names, position=[0.0] * 14, stamp_ns=3))[:30]
+
+
 def _malformed():
     """Payloads rmw's CDR reader refuses, each checked here against rclpy itself."""
     good = serialize(_state(7))
     cases = [
+        _many_names(),                         # a sequence longer than the buffer
         b"",                                   # nothing at all
         good[:3],                              # cut inside the encapsulation header
         good[:30],                             # cut inside the names
@@ -58,7 +67,7 @@ def bag(tmp_path_factory):
     """The bag, the valid messages written (log time -> message dict) and the bad count."""
     path = tmp_path_factory.mktemp("undecodable") / "bag"
     bad = _malformed() * 3
-    valid = {}
+    valid, n_bad = {}, 0
     with BagWriter(path) as w:
         w.add_topic("/joint_states", "sensor_msgs/msg/JointState")
         w.add_topic("/reference", "trajectory_msgs/msg/JointTrajectory")
@@ -68,18 +77,20 @@ def bag(tmp_path_factory):
             valid[t] = message_to_dict(_state(i))
             if i % 2 == 0 and i // 2 < len(bad):
                 w.write("/joint_states", bad[i // 2], t + 500_000)  # between two states
+                n_bad += 1
         for i in range(5):
             ref = JointTrajectory()
             ref.header.stamp.nanosec = i
             w.write_message("/reference", ref, 10 * i)
-    return path, valid, len(bad)
+    return path, valid, n_bad
 
 
-def test_decoded_messages_skip_and_count_and_warn_once(bag, caplog):
+def test_decoded_messages_skip_and_count_and_warn_once(bag, caplog, capfd):
     path, valid, n_bad = bag
     reader = BagReader(path)
     with caplog.at_level(logging.WARNING, logger="flex_msgs_util.bag"):
         got = [(t, lt, message_to_dict(m)) for t, m, lt in reader.decoded_messages()]
+    assert capfd.readouterr().err == ""  # nor the typesupport's line per malformed buffer
     states = [(lt, d) for t, lt, d in got if t == "/joint_states"]
     assert states == sorted(valid.items())  # every valid one, in order, nothing else
     assert sum(t == "/reference" for t, _, _ in got) == 5
@@ -141,3 +152,20 @@ def test_a_clean_bag_reports_zero(tmp_path):
     info = bag_info(tmp_path / "b")
     assert info["undecodable_count"] == 0
     assert "Undecodable:       0\n" in format_bag_info(info)
+
+
+def test_the_typesupport_line_is_held_back_and_other_output_given_back(capfd):
+    from flex_msgs_util.bag.cdr import TypesupportStderr
+
+    bad = _many_names()
+    with pytest.raises(RuntimeError):
+        deserialize_message(bad, JointState)
+    printed = capfd.readouterr().err.splitlines()  # why: the typesupport prints (twice)
+    assert printed and set(printed) == {"sequence size exceeds remaining buffer"}
+    with TypesupportStderr() as quiet:
+        with pytest.raises(RuntimeError):
+            quiet.call(deserialize_message, bad, JointState)
+        assert quiet.call(os.write, 2, b"another line\n") == 13
+        msg = quiet.call(deserialize_message, serialize(_state(2)), JointState)
+    assert capfd.readouterr().err == "another line\n"
+    assert message_to_dict(msg) == message_to_dict(_state(2))

@@ -1,10 +1,14 @@
-"""CDR payloads: :func:`serialize` (exact-length ``rclpy`` serialization) and
-:func:`header_stamp_ns` (the leading stamp of a CDR buffer, read by hand).
+"""CDR payloads: :func:`serialize` (exact-length ``rclpy`` serialization),
+:func:`header_stamp_ns` (the leading stamp of a CDR buffer, read by hand) and
+:class:`TypesupportStderr` (the typesupport's own line about a malformed buffer, held back).
 """
 
 from __future__ import annotations
 
+import os
 import struct
+import sys
+import tempfile
 
 
 def serialize(msg):
@@ -86,3 +90,63 @@ def header_stamp_ns(data):
     if sec < 0 or nanosec >= 1_000_000_000:
         return None
     return sec * 1_000_000_000 + nanosec
+
+
+#: What the generated C typesupport (rosidl_typesupport_fastrtps_c/cpp) prints with
+#: ``fprintf(stderr, ...)`` when a sequence length runs past the end of the buffer, before
+#: rclpy raises RMWError for the same buffer.
+TYPESUPPORT_LINE = b"sequence size exceeds remaining buffer"
+
+
+class TypesupportStderr:
+    """Run deserializations with file descriptor 2 diverted, and give back what was written
+    there except :data:`TYPESUPPORT_LINE`.
+
+    No API silences that line: the C typesupport writes it to ``stderr`` itself, once per
+    malformed buffer, so a bag with 100 of them printed 100 lines besides the one warning
+    of its reader. This is hand-written because no library offers it: around each
+    :meth:`call` fd 2 points to a temporary file (``os.dup2``, about 1 µs per call); what
+    landed there, the typesupport's line removed, is written back to the real fd 2 at once.
+    Output another thread writes to fd 2 during a call is delayed by that call, not lost.
+    Use as a context manager (one per pass); if fd 2 cannot be duplicated, calls run as
+    they are.
+    """
+
+    def __enter__(self):
+        try:
+            sys.stderr.flush()
+            self._saved = os.dup(2)
+        except (OSError, ValueError, AttributeError):
+            self._saved = None
+            return self
+        self._tmp = tempfile.TemporaryFile()
+        return self
+
+    def call(self, fn, *args):
+        """``fn(*args)`` with fd 2 diverted (its return value or exception)."""
+        if self._saved is None:
+            return fn(*args)
+        tmp = self._tmp.fileno()
+        os.dup2(tmp, 2)
+        try:
+            return fn(*args)
+        finally:
+            os.dup2(self._saved, 2)
+            if os.fstat(tmp).st_size:
+                self._give_back(tmp)
+
+    def _give_back(self, tmp):
+        os.lseek(tmp, 0, os.SEEK_SET)
+        text = b"".join(iter(lambda: os.read(tmp, 65536), b""))
+        os.ftruncate(tmp, 0)
+        os.lseek(tmp, 0, os.SEEK_SET)
+        kept = b"".join(line for line in text.splitlines(keepends=True)
+                        if line.rstrip(b"\r\n") != TYPESUPPORT_LINE)
+        if kept:
+            os.write(self._saved, kept)
+
+    def __exit__(self, *exc):
+        if self._saved is not None:
+            os.close(self._saved)
+            self._tmp.close()
+        return False

@@ -20,6 +20,7 @@ from mcap.records import Channel, Header, Message, Schema
 from mcap.stream_reader import StreamReader
 
 from ..msgs import MessageError, get_message_class
+from .cdr import TypesupportStderr
 from .errors import BagError, _one_line
 from .metadata import METADATA_FILE, _load_metadata
 
@@ -394,19 +395,20 @@ class BagReader:
         from rclpy.serialization import deserialize_message
 
         classes, index = {}, collections.Counter()
-        for m in self.messages(topics):
-            k = index[m.topic]
-            index[m.topic] += 1
-            cls = classes.get(m.type_name)
-            if cls is None:
-                cls = classes[m.type_name] = get_message_class(m.type_name)
-            try:
-                msg = deserialize_message(m.data, cls)
-            except _rclpy.RMWError:  # rmw's CDR reader refused the bytes
-                self._skipped.setdefault(m.topic, set()).add(k)
-                yield m.topic, None, m.log_time_ns
-                continue
-            yield m.topic, msg, m.log_time_ns
+        with TypesupportStderr() as quiet:  # its line per malformed buffer: counted instead
+            for m in self.messages(topics):
+                k = index[m.topic]
+                index[m.topic] += 1
+                cls = classes.get(m.type_name)
+                if cls is None:
+                    cls = classes[m.type_name] = get_message_class(m.type_name)
+                try:
+                    msg = quiet.call(deserialize_message, m.data, cls)
+                except _rclpy.RMWError:  # rmw's CDR reader refused the bytes
+                    self._skipped.setdefault(m.topic, set()).add(k)
+                    yield m.topic, None, m.log_time_ns
+                    continue
+                yield m.topic, msg, m.log_time_ns
 
     def _warn_undecodable(self):
         total = self.undecodable_count
