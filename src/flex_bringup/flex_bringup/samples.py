@@ -255,4 +255,5 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
         outcome, cause = "stopped", "the recording ends before the run did"
     return Samples.from_rows(rows, modes, model=ArmModel(params), outcome=outcome,
                              cause=cause, t_event_s=t_event,
-                             meta={"source": str(bag_dir), "plant": values})
+                             meta={"source": str(bag_dir), "plant": values,
+                                   "undecodable": reader.undecodable})
