@@ -192,8 +192,11 @@ def test_scalar_cross_term_optimum(a):
     assert g_exact * (1 - 1e-9) <= achieved <= res.gamma
 
 
-def _hinfsyn_full_information(A, B1, B2, C1, D12, eta=1e-4):
-    """slycot's output-feedback hinfsyn with the state measured through small noise."""
+def _hinfsyn_closed_loop(A, B1, B2, C1, D12, eta=1e-4):
+    """slycot's output-feedback hinfsyn with the state measured through small noise.
+
+    Returns hinfsyn's gamma, its closed loop (a ``control.StateSpace``) and its ``rcond``.
+    """
     n, nw = B1.shape
     nu, nz = B2.shape[1], C1.shape[0]
     P = control.ss(
@@ -204,32 +207,82 @@ def _hinfsyn_full_information(A, B1, B2, C1, D12, eta=1e-4):
                   [np.zeros((n, nw)), eta * np.eye(n), np.zeros((n, nu))]]),
     )
     _, CL, gam, rcond = control.hinfsyn(P, n, nu)
-    return gam, control.linfnorm(CL)[0], rcond
+    return gam, CL, rcond
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 4, 5, 8, 9, 11])
-def test_mimo_optimum_against_hinfsyn(seed):
+#: Candidate plants for the comparison with hinfsyn: ``_random_plant(seed)`` for these seeds.
+#: Seeds 3 and 7 are left out only for time: there sb10ad's scanning phase takes 1 .. 225 s
+#: (measured on 2 shared cores; ~0.05 s on the others).
+HINFSYN_CANDIDATES = tuple(s for s in range(26) if s not in (3, 7))
+#: How many well-posed candidates the comparison needs: 10 of the 24 (20 of the 24 were well
+#: posed with slycot 0.7.1 / control 0.10.2 on a machine where seed 5 is not).
+HINFSYN_CASES = 10
+#: A candidate is used when slycot's X- and Y-Riccati reciprocal condition numbers are at
+#: least this, 100x the old fixed threshold 1e-10.  Measured on seeds 0..120: where sb10ad's
+#: gamma iteration breaks down (its gamma below the state-feedback infimum) they are
+#: 2e-17 .. 5e-15; on the cases it gets right, 7e-8 .. 5e-2 (one at 5e-10, left out).
+HINFSYN_RCOND_MIN = 1e-8
+
+
+def _hinfsyn_is_well_posed(rcond, CL):
+    """Precondition for trusting hinfsyn's gamma: Riccatis far from singular, CL stable.
+
+    The selection looks only at slycot's own output, never at our result, so it cannot
+    hide a wrong optimum of ours; it keeps out the cases where sb10ad's gamma iteration
+    breaks down (a singular X-Riccati, or a closed loop that is not internally stable, so
+    that ``linfnorm`` is not an H-infinity norm). Which seeds those are depends on the
+    machine's LAPACK and CPU (seed 5 passed on one machine, fails on another), hence the
+    run-time choice.
+    """
+    return (min(rcond[2], rcond[3]) >= HINFSYN_RCOND_MIN
+            and np.max(np.linalg.eigvals(CL.A).real) < 0)
+
+
+def test_mimo_optimum_against_hinfsyn():
     """MIMO, D12' C1 != 0: gamma_opt against slycot's output-feedback ``hinfsyn``.
 
     hinfsyn needs D21 of full row rank, so the full state is measured with a small noise,
     y = x + eta v (v an extra disturbance that does not enter the state), eta = 1e-4.  The
-    output-feedback optimum is >= the state-feedback one and tends to it as eta -> 0
-    (observed gap 5e-6 .. 1.5e-4 on these seeds; sb10ad's gamma iteration is itself only
-    ~1e-3 accurate, 2.5e-3 on seed 7, which is also left out because sb10ad takes ~30 s on
-    it; eta = 1e-5 made sb10ad very slow).  Seeds 3 and 10 are left out: there sb10ad's
-    X-Riccati is singular (rcond ~1e-16) and it reports a gamma below the state-feedback
-    infimum (see ``test_hinfsyn_failure_is_caught_by_linfnorm``).
+    output-feedback optimum is >= the state-feedback one and tends to it as eta -> 0.
+
+    The cases are chosen at run time: the first ``HINFSYN_CASES`` candidates on which
+    hinfsyn is well posed (:func:`_hinfsyn_is_well_posed`), and the test asserts that
+    enough were found.  Where sb10ad breaks down it reports a gamma below the
+    state-feedback infimum (see ``test_hinfsyn_failure_is_caught_by_linfnorm``); which
+    seeds do depends on the CPU (seed 5: X-Riccati rcond 1e-14 on one machine, fine on
+    another), so no fixed list of seeds is well posed everywhere.
+
+    On each case: hinfsyn's gamma and the measured norm of its closed loop are no lower
+    than our optimum (an output feedback cannot beat the state-feedback optimum), and
+    hinfsyn's gamma is no more than 2 % above it.  sb10ad's gamma iteration is only
+    roughly converged, and how roughly depends on the machine too (seed 7: 2.5e-3 on one,
+    9e-3 on another): on the 93 well-posed seeds of 0..120 its gap to our optimum was
+    -6e-8 .. 1.1e-2, median 4e-5.  So the per-case bound is loose and the median gap is
+    held to 1e-3: a systematic error of ours of 0.1 % fails it.  Our own gain achieves its
+    gamma (norm measured with python-control).  Across seeds 0..120 no case the
+    precondition keeps failed an assertion, and every case it left out with a gamma
+    below our optimum would have.
     """
-    plant = _random_plant(seed)
-    gam_of, cl_of, rcond = _hinfsyn_full_information(*plant)
-    assert rcond[2] > 1e-10  # slycot's X-Riccati well posed for these seeds
-    res = hinf_sf_synthesis(*plant, rtol=1e-7)
-    assert res.ok, res.reason
-    assert res.gamma_opt <= gam_of * (1 + 1e-6)  # state feedback can do no worse
-    assert res.gamma_opt <= cl_of * (1 + 1e-6)
-    assert gam_of <= res.gamma_opt * (1 + 5e-3)
-    achieved = closed_loop_hinf_norm(*plant, res.K)
-    assert res.gamma_opt * (1 - 1e-6) <= achieved <= res.gamma * (1 + 1e-6)
+    gaps = []
+    for seed in HINFSYN_CANDIDATES:
+        plant = _random_plant(seed)
+        gam_of, CL, rcond = _hinfsyn_closed_loop(*plant)
+        if not _hinfsyn_is_well_posed(rcond, CL):
+            continue
+        cl_of = control.linfnorm(CL)[0]
+        res = hinf_sf_synthesis(*plant, rtol=1e-7)
+        assert res.ok, (seed, res.reason)
+        assert res.gamma_opt <= gam_of * (1 + 1e-6), seed  # state feedback can do no worse
+        assert res.gamma_opt <= cl_of * (1 + 1e-6), seed
+        assert gam_of <= res.gamma_opt * (1 + 2e-2), seed
+        achieved = closed_loop_hinf_norm(*plant, res.K)
+        assert res.gamma_opt * (1 - 1e-6) <= achieved <= res.gamma * (1 + 1e-6), seed
+        gaps.append(gam_of / res.gamma_opt - 1.0)
+        if len(gaps) == HINFSYN_CASES:
+            break
+    assert len(gaps) == HINFSYN_CASES, (
+        f"only {len(gaps)} of {len(HINFSYN_CANDIDATES)} candidates well posed for hinfsyn")
+    assert np.median(gaps) <= 1e-3, gaps
 
 
 @pytest.mark.parametrize("seed", [3, 10])
@@ -241,7 +294,8 @@ def test_hinfsyn_failure_is_caught_by_linfnorm(seed):
     above it.  This is why designs are verified with the achieved norm, not a claim.
     """
     plant = _random_plant(seed)
-    _, cl_of, _ = _hinfsyn_full_information(*plant)
+    _, CL, _ = _hinfsyn_closed_loop(*plant)
+    cl_of = control.linfnorm(CL)[0]
     res = hinf_sf_synthesis(*plant, rtol=1e-7)
     assert res.ok, res.reason
     # (with slycot 0.7.1 / control 0.10.2: rcond[2] ~ 1e-16 and gam_of < res.gamma_opt;
