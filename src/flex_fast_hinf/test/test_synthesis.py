@@ -6,6 +6,8 @@ textbook optima, brute-force minimisation, python-control's ``hinfsyn``/
 evaluation.
 """
 
+import functools
+
 import numpy as np
 import pytest
 import scipy.linalg as sla
@@ -195,8 +197,20 @@ def test_scalar_cross_term_optimum(a):
 def _hinfsyn_closed_loop(A, B1, B2, C1, D12, eta=1e-4):
     """slycot's output-feedback hinfsyn with the state measured through small noise.
 
-    Returns hinfsyn's gamma, its closed loop (a ``control.StateSpace``) and its ``rcond``.
+    Returns hinfsyn's gamma, its closed loop (a ``control.StateSpace``) and its ``rcond``
+    (cached: the two hinfsyn tests walk the same candidates).
     """
+    return _hinfsyn_cached(*(_key(m) for m in (A, B1, B2, C1, D12)), eta)
+
+
+def _key(m):
+    m = np.asarray(m, dtype=float)
+    return m.shape, m.tobytes()
+
+
+@functools.cache
+def _hinfsyn_cached(A, B1, B2, C1, D12, eta):
+    A, B1, B2, C1, D12 = (np.frombuffer(b).reshape(shape) for shape, b in (A, B1, B2, C1, D12))
     n, nw = B1.shape
     nu, nz = B2.shape[1], C1.shape[0]
     P = control.ss(
@@ -210,9 +224,9 @@ def _hinfsyn_closed_loop(A, B1, B2, C1, D12, eta=1e-4):
     return gam, CL, rcond
 
 
-#: Candidate plants for the comparison with hinfsyn: ``_random_plant(seed)`` for these seeds.
-#: Seeds 3 and 7 are left out only for time: there sb10ad's scanning phase takes 1 .. 225 s
-#: (measured on 2 shared cores; ~0.05 s on the others).
+#: Candidate plants for the comparisons with hinfsyn: ``_random_plant(seed)`` for these
+#: seeds. Seeds 3 and 7 are left out only for time: there sb10ad's scanning phase takes
+#: 1 .. 225 s and more (measured on 2 shared cores; 0.05 .. 0.5 s on the others).
 HINFSYN_CANDIDATES = tuple(s for s in range(26) if s not in (3, 7))
 #: How many well-posed candidates the comparison needs: 10 of the 24 (20 of the 24 were well
 #: posed with slycot 0.7.1 / control 0.10.2 on a machine where seed 5 is not).
@@ -285,22 +299,30 @@ def test_mimo_optimum_against_hinfsyn():
     assert np.median(gaps) <= 1e-3, gaps
 
 
-@pytest.mark.parametrize("seed", [3, 10])
-def test_hinfsyn_failure_is_caught_by_linfnorm(seed):
-    """Where sb10ad's Riccati is singular its claimed gamma is wrong; the norm is not.
+def test_hinfsyn_failure_is_caught_by_linfnorm():
+    """Where sb10ad breaks down its claimed gamma is wrong; the norm is not.
 
-    hinfsyn reports a gamma below our state-feedback optimum (impossible for an output
-    feedback), but the achieved norm of its own closed loop, measured with linfnorm, is
-    above it.  This is why designs are verified with the achieved norm, not a claim.
+    On the candidates where hinfsyn reports a gamma below our state-feedback optimum
+    (impossible for an output feedback; seeds 5, 10, 19, 20 with slycot 0.7.1 / control
+    0.10.2 on one machine, seeds 3 and 10 on another), the achieved norm of its own closed
+    loop, measured with linfnorm, is above it.  This is why designs are verified with the
+    achieved norm, not a claim.  The fact is asserted on every candidate whose closed loop
+    is internally stable; the test is skipped (after asserting it) on a machine where
+    sb10ad breaks down on none of them.
     """
-    plant = _random_plant(seed)
-    _, CL, _ = _hinfsyn_closed_loop(*plant)
-    cl_of = control.linfnorm(CL)[0]
-    res = hinf_sf_synthesis(*plant, rtol=1e-7)
-    assert res.ok, res.reason
-    # (with slycot 0.7.1 / control 0.10.2: rcond[2] ~ 1e-16 and gam_of < res.gamma_opt;
-    # not asserted, it is slycot's behaviour, not ours)
-    assert cl_of >= res.gamma_opt * (1 - 1e-6)
+    below = []
+    for seed in HINFSYN_CANDIDATES:
+        plant = _random_plant(seed)
+        gam_of, CL, _ = _hinfsyn_closed_loop(*plant)
+        if np.max(np.linalg.eigvals(CL.A).real) >= 0:
+            continue  # linfnorm of an unstable loop is no H-infinity norm
+        res = hinf_sf_synthesis(*plant, rtol=1e-7)
+        assert res.ok, (seed, res.reason)
+        assert control.linfnorm(CL)[0] >= res.gamma_opt * (1 - 1e-6), seed
+        if gam_of < res.gamma_opt * (1 - 1e-6):
+            below.append(seed)
+    if not below:
+        pytest.skip("sb10ad claimed no gamma below the optimum on this machine")
 
 
 # --------------------------------------------------------------------------------------------
