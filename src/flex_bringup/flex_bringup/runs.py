@@ -185,7 +185,9 @@ def run_summary(samples, config: dict, run_dir, figures: list) -> dict:
         "schema": SUMMARY_SCHEMA, "run_dir": str(run_dir), "bag": str(run_dir / "bag"),
         "config": config, "outcome": samples.outcome, "cause": samples.cause,
         "t_event_s": samples.t_event_s, "samples": len(samples), "metrics": m,
-        "stack": _plant_stats(samples), "figures": [str(f) for f in figures]})
+        "stack": _plant_stats(samples), "figures": [str(f) for f in figures],
+        "undecodable": samples.meta.get("undecodable", {}),
+        "undecodable_count": sum(samples.meta.get("undecodable", {}).values())})
 
 
 def exit_code(outcome: str) -> int:

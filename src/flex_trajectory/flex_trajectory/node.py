@@ -78,9 +78,10 @@ class TrajectoryNode(ManagedNode):
         for name in ("thetaf", "duration_s"):
             self.on_parameter(name, lambda v, n=name: self._retarget(n, v),
                               lambda v, n=name: self._check(n, v))
-        # the first sample loads the numba kernel from its cache (0.1-1 s, seconds on a
-        # loaded machine): paid here, not at the first state of a motion that runs on
-        # someone else's clock
+        # The first sample loads the numba kernel from its cache (1.0-1.8 s measured in a
+        # fresh process): paid on state 0 it outlasted the plant's resend timeout (every
+        # lockstep run sent and recorded state 0 twice), and on a driver's clock the motion
+        # ran ahead. A fresh copy samples, so the node's state is untouched.
         self.warm_up("the trajectory", lambda: self._paper([0.0] * len(JOINTS)).sample(0.5))
         self.pub = self.create_publisher(JointTrajectory, "reference", control_qos())
         self._layout = reference_layout()
