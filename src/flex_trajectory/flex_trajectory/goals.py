@@ -43,15 +43,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from flex_msgs_util.names import JOINTS
+
 from .kernels import SEGMENTS_CAPACITY
 from .piecewise import PiecewiseQuintic
 
 __all__ = ["JOINTS", "MAX_POINTS", "REASONS", "GoalPoints", "GoalRefused", "JointLimits",
            "check_limits", "goal_points", "plan_goal", "point_goal", "replace_goal"]
 
-#: The arm's joints (the names of ``flex_msgs_util.names.JOINTS``, repeated here so that this
-#: module imports nothing beyond numpy).
-JOINTS = ("joint1", "joint2")
 #: Points a goal may have: one segment each, plus the running trajectory's one kept segment.
 MAX_POINTS = SEGMENTS_CAPACITY - 1
 #: The reasons of :class:`GoalRefused` (counter names).
@@ -196,7 +195,7 @@ def goal_points(joint_names: Sequence[str], times_from_start, positions, velocit
     velocities, accelerations : sequence of m sequences, optional
         [rad/s], [rad/s²] likewise; None, or every row empty, means not given.
     joints : sequence of str, keyword-only
-        The arm's joints (default :data:`JOINTS`).
+        The arm's joints (default ``flex_msgs_util.names.JOINTS``: joint1, joint2).
 
     Returns
     -------
