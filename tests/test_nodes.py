@@ -482,7 +482,7 @@ def test_a_bad_parameter_value_is_refused_with_its_name(ros_context):
     try:  # an integer where a double is declared is accepted (YAML writes 3 for 3.0)
         assert node.p("duration_s") == 3.0
         node.begin(0, [0.0, 0.0])
-        assert node.trajectory.duration == 3.0
+        assert node.trajectory.end == 3.0
         r = node.set_parameters([Parameter("thetaf", value=[0.0])])[0]
         assert not r.successful and "thetaf" in r.reason
     finally:

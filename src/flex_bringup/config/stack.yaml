@@ -46,6 +46,8 @@
     thetaf: [1.5707963267948966, 0.5235987755982988]  # goal link angles of the paper scenario [rad]
     duration_s: 4.0  # motion time t_d of the paper scenario [s]
     scenario: 'paper'  # on activation: the paper's motion to thetaf from the measured posture, or hold the measured posture until a goal arrives (read-only)
+    position_limit: 3.141592653589793  # goals: |θd| limit of the planned reference (the arm's joint range) [rad] (read-only)
+    velocity_limit: 10.0  # goals: |θ̇d| limit of the planned reference [rad/s] (read-only)
     source.joint_states: 'plant'  # node allowed to publish joint_states ('' = any publisher) (read-only)
     autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
     state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)

@@ -46,8 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
         cli_ros = None
     if cli_ros is not None:
         cli_ros.add_commands(sub)
+        from . import goal as cli_goal
         from . import lifecycle as cli_lifecycle
 
+        cli_goal.add_commands(sub)
         cli_lifecycle.add_commands(sub)
     cli_bag.add_commands(sub)
     cli_analysis.add_commands(sub)

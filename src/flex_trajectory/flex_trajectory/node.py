@@ -20,9 +20,19 @@ repeated state (the plant's resend) republishes the same reference. ``joint_stat
 arrives and ``reference`` leaves as serialized CDR (:mod:`flex_msgs_util.wire`; the topics
 stay typed).
 
-Parameters ``thetaf`` [rad] and ``duration_s`` [s] may change at run time: the motion
-starts again from where the reference is (invalid values are refused with the core's
-message).
+Goals at run time, the JointTrajectoryController way (:mod:`flex_trajectory.goals`): a
+``trajectory_msgs/JointTrajectory`` on ``~/joint_trajectory`` (joints by name, one or more
+points with ``time_from_start``, velocities and accelerations if given) is planned as
+quintic segments from the running reference (no jump in position, velocity or
+acceleration) and replaces the running motion at its start: a zero ``header.stamp`` means
+now (the newest state), a future one lets the running motion go on until then. A goal that
+ends in the past, names unknown joints, holds non-finite values or leaves the limits
+(``position_limit``, ``velocity_limit``, checked on the planned reference) is refused with
+one log line and counted (``goals_refused``, per reason); the node answers with its
+diagnostics at once (``goals_accepted``, ``goals_refused``, ``last_goal``).
+
+Parameters ``thetaf`` [rad] and ``duration_s`` [s] may change at run time: a new paper
+goal from the running reference (invalid values are refused with the core's message).
 """
 
 from __future__ import annotations
@@ -43,8 +53,10 @@ from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import control_qos
 from flex_msgs_util.wire import JointStateReader
 
-from .core import HoldTrajectory, QuinticTrajectory
+from .core import QuinticTrajectory
+from .goals import GoalRefused, JointLimits, goal_points, point_goal, replace_goal
 from .interface import reference_layout, sample_time
+from .piecewise import PiecewiseQuintic
 
 __all__ = ["SCENARIOS", "TrajectoryNode", "main"]
 
@@ -64,6 +76,10 @@ class TrajectoryNode(ManagedNode):
         ParamSpec("scenario", "paper", "on activation: the paper's motion to thetaf from the "
                   "measured posture, or hold the measured posture until a goal arrives",
                   choices=SCENARIOS, read_only=True),
+        ParamSpec("position_limit", math.pi, "goals: |θd| limit of the planned reference "
+                  "(the arm's joint range)", unit="rad", lo=1e-6, hi=100.0, read_only=True),
+        ParamSpec("velocity_limit", 10.0, "goals: |θ̇d| limit of the planned reference",
+                  unit="rad/s", lo=1e-6, hi=1e4, read_only=True),
         source_param("joint_states"),
     )
 
@@ -82,10 +98,14 @@ class TrajectoryNode(ManagedNode):
         # fresh process): paid on state 0 it outlasted the plant's resend timeout (every
         # lockstep run sent and recorded state 0 twice), and on a driver's clock the motion
         # ran ahead. A fresh copy samples, so the node's state is untouched.
-        self.warm_up("the trajectory", lambda: self._paper([0.0] * len(JOINTS)).sample(0.5))
+        self.warm_up("the trajectory", self._warm)
         self.pub = self.create_publisher(JointTrajectory, "reference", control_qos())
         self._layout = reference_layout()
         self._last = (None, None)  # (stamp, serialized message) of the newest answer
+        self.limits = JointLimits.symmetric(len(JOINTS), self.p("position_limit"),
+                                            self.p("velocity_limit"))
+        self.last_goal = ""
+        self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_goal, 10)
         if not self.chained:
             self._state_reader = JointStateReader([("position", JOINTS)])
             self.add_input("joint_states", JointState, self._on_state, from_plant=True,
@@ -94,6 +114,12 @@ class TrajectoryNode(ManagedNode):
             f"ready: {self.mode}, scenario {self.p('scenario')}: from the measured posture "
             f"to {self.p('thetaf')} rad in {self.p('duration_s'):g} s")
 
+    def _warm(self):
+        """Plan and sample a paper goal once (loads every kernel the node calls)."""
+        hold = PiecewiseQuintic.hold([0.0] * len(JOINTS))
+        replace_goal(hold, 0.0, point_goal([0.1] * len(JOINTS), 1.0)).sample(0.5)
+        QuinticTrajectory([0.0] * len(JOINTS), [0.1] * len(JOINTS), 1.0).sample(0.5)
+
     def cleanup_hook(self):
         self.trajectory = None
 
@@ -101,37 +127,91 @@ class TrajectoryNode(ManagedNode):
         self._pending_start = True  # the next state is the start: hold where the arm is
 
     # ------------------------------------------------------------------ parameters
-    def _paper(self, theta0, changed=None):
-        values = {n: (changed or {}).get(n, self.p(n)) for n in ("thetaf", "duration_s")}
-        return QuinticTrajectory(list(theta0), list(values["thetaf"]), values["duration_s"])
-
     def _check(self, name, value):
+        values = {n: self.p(n) for n in ("thetaf", "duration_s")}
+        values[name] = value
         try:
-            self._paper([0.0] * len(JOINTS), {name: value})
+            QuinticTrajectory([0.0] * len(JOINTS), list(values["thetaf"]),
+                              values["duration_s"])
         except ValueError as exc:
             return str(exc)
         return None
 
     def _retarget(self, name, value):
-        self.get_logger().info(f"{name} = {value}: the motion starts again from the "
-                               "measured posture at the next state")
-        self._pending_start = True
+        """A new paper goal from the running reference (the next state is "now")."""
+        if self.trajectory is None:
+            return  # not started: the motion starts from the measured posture with it
+        thetaf = value if name == "thetaf" else self.p("thetaf")
+        duration = value if name == "duration_s" else self.p("duration_s")
+        self.accept_goal(point_goal(list(thetaf), float(duration)), 0.0,
+                         f"{name} = {value}")
 
     # ------------------------------------------------------------------ core
     def begin(self, stamp_ns: int, theta, hold: bool = False) -> None:
-        """Start a motion at ``stamp_ns`` from the measured link angles ``theta`` [rad]: the
-        paper scenario (``scenario: paper``) or a hold (``hold``, or ``scenario: hold``)."""
+        """Start at ``stamp_ns`` from the measured link angles ``theta`` [rad]: hold them,
+        and with ``scenario: paper`` (and not ``hold``) run the paper's motion from them."""
         theta = np.array(theta, dtype=float)
         self.origin_ns, self.theta_start = int(stamp_ns), theta
         self._pending_start = False
-        if hold or self.p("scenario") == "hold":
-            self.trajectory = HoldTrajectory(theta)
-        else:
-            self.trajectory = self._paper(theta)
-        self.get_logger().info(
-            f"motion from {np.round(theta, 6).tolist()} rad at stamp {stamp_ns} ns: "
-            + ("holding" if isinstance(self.trajectory, HoldTrajectory) else
-               f"to {self.trajectory.thetaf.tolist()} rad in {self.trajectory.duration:g} s"))
+        self.trajectory = PiecewiseQuintic.hold(theta)
+        what = "holding"
+        if not hold and self.p("scenario") == "paper":
+            goal = point_goal(list(self.p("thetaf")), float(self.p("duration_s")))
+            self.trajectory = replace_goal(self.trajectory, 0.0, goal)
+            what = f"to {list(self.p('thetaf'))} rad in {self.p('duration_s'):g} s"
+        self.get_logger().info(f"motion from {np.round(theta, 6).tolist()} rad at stamp "
+                               f"{stamp_ns} ns: {what}")
+
+    def accept_goal(self, points, start_in: float, what: str) -> bool:
+        """Replace the running motion with a goal (see the module docstring); False and a
+        counted, logged refusal when it is refused."""
+        tau_now = self.motion_time(self._last[0])
+        try:
+            self.trajectory = replace_goal(self.trajectory, tau_now, points,
+                                           start_in=start_in, limits=self.limits)
+        except GoalRefused as exc:
+            return self.refuse_goal(exc.reason, f"{what}: {exc}")
+        self.counts["goals_accepted"] += 1
+        end = self.trajectory.end
+        goal = np.round(self.trajectory.sample(end).pos, 6).tolist()
+        self.last_goal = f"accepted: {what}, to {goal} rad at motion time {end:.3f} s"
+        self.get_logger().info(f"goal {self.last_goal}")
+        self.publish_diagnostics()
+        return True
+
+    def refuse_goal(self, reason: str, text: str) -> bool:
+        self.counts["goals_refused"] += 1
+        self.counts[f"goals_refused_{reason}"] += 1
+        self.last_goal = f"refused ({reason}): {text}"
+        self.get_logger().warning(f"goal {self.last_goal}")
+        self.publish_diagnostics()
+        return False
+
+    def _on_goal(self, msg):
+        """A goal on ``~/joint_trajectory`` (typed: goals are rare)."""
+        from flex_msgs_util.msgs import stamp_to_ns
+
+        if not self.active or self.trajectory is None or self._last[0] is None:
+            self.refuse_goal("not_running", "joint_trajectory: no motion is running yet "
+                             "(the node answers goals once active and a state arrived)")
+            return
+        try:
+            stamp = stamp_to_ns(msg.header.stamp)
+            points = goal_points(
+                list(msg.joint_names),
+                [p.time_from_start.sec + p.time_from_start.nanosec * 1e-9 for p in msg.points],
+                [list(p.positions) for p in msg.points],
+                [list(p.velocities) for p in msg.points],
+                [list(p.accelerations) for p in msg.points])
+        except GoalRefused as exc:
+            self.refuse_goal(exc.reason, f"joint_trajectory: {exc}")
+            return
+        except (ValueError, MessageError) as exc:
+            self.refuse_goal("malformed", f"joint_trajectory: {exc}")
+            return
+        start_in = 0.0 if stamp == 0 else (stamp - self._last[0]) * 1e-9
+        self.accept_goal(points, start_in, f"joint_trajectory of {len(msg.points)} "
+                         f"point(s), stamp {'now' if stamp == 0 else stamp}")
 
     def motion_time(self, stamp_ns: int) -> float:
         """τ [s] of a stamp: ``k * control_period`` when ``stamp − origin = k * period``."""
@@ -175,10 +255,11 @@ class TrajectoryNode(ManagedNode):
     def diagnostic_values(self):
         started = self.origin_ns is not None and self.last_stamp_ns is not None
         tau = self.motion_time(self.last_stamp_ns) if started else math.nan
-        kind = ("none" if self.trajectory is None else
-                "hold" if isinstance(self.trajectory, HoldTrajectory) else "motion")
+        end = math.nan if self.trajectory is None else self.trajectory.end
         return DiagnosticStatus.OK, "running" if started else "waiting", [
-            ("motion_time_s", tau), ("origin_ns", self.origin_ns), ("plan", kind),
+            ("motion_time_s", tau), ("origin_ns", self.origin_ns), ("motion_end_s", end),
+            ("goals_accepted", self.counts["goals_accepted"]),
+            ("goals_refused", self.counts["goals_refused"]), ("last_goal", self.last_goal),
             ("restarts", self.counts["restarts"])]
 
 
