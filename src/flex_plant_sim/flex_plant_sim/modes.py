@@ -41,6 +41,12 @@ class ModeSet:
         φ_j, φ_j' [1/m] and φ_j'' [1/m²] at the points (φ is in m per unit q).
     phi_l, dphi_l : ndarray (m,)
         φ_j(l) and φ_j'(l) at the tip.
+    coeffs : ndarray (m, 2)
+        The normalised coefficients (A_j, B_j) of each shape
+        φ_j(x) = A_j (cosh β_j x − cos β_j x) + B_j (sinh β_j x − sin β_j x).
+    ddphi_0 : ndarray (m,)
+        Root curvature per unit q, φ_j''(0) = 2 A_j β_j² [1/m²] (a strain gauge at the hub
+        reads the bending strain h φ''(0)·q, h the half-thickness).
     """
 
     beta: np.ndarray
@@ -52,6 +58,17 @@ class ModeSet:
     ddphi: np.ndarray
     phi_l: np.ndarray
     dphi_l: np.ndarray
+    coeffs: np.ndarray
+    ddphi_0: np.ndarray
+
+    def shapes_at(self, x) -> np.ndarray:
+        """φ_j, φ_j', φ_j'' at the points ``x`` [m] along the link, shape (3, len(x), m)
+        [m, 1, 1/m per unit q]."""
+        x = np.atleast_1d(np.asarray(x, dtype=float))
+        out = np.empty((3, x.size, self.beta.size))
+        for j, bj in enumerate(self.beta):
+            out[:, :, j] = np.einsum("k,dkg->dg", self.coeffs[j], _basis(bj, x)[:3])
+        return out
 
 
 def _basis(beta, x):
@@ -161,6 +178,7 @@ def _modes(n_modes, rho, EI, length, M_t, J_t, n_gauss) -> ModeSet:
 
     shapes = np.empty((3, n_gauss, n_modes))
     tip = np.empty((2, n_modes))
+    coeffs = np.empty((n_modes, 2))
     for j, (bj, blj) in enumerate(zip(beta, bl, strict=False)):
         m = _tip_matrix(blj, length, rho, M_t, J_t)
         # Null vector of the 2x2 frequency matrix: take the row with the larger norm.
@@ -174,7 +192,9 @@ def _modes(n_modes, rho, EI, length, M_t, J_t, n_gauss) -> ModeSet:
         scale = np.sign(vals_l[0]) / np.sqrt(mass)
         shapes[:, :, j] = scale * vals_x[:3]
         tip[:, j] = scale * vals_l[:2]
-    for arr in (beta, omega, x, w, shapes, tip):
+        coeffs[j] = scale * ab
+    ddphi_0 = 2.0 * coeffs[:, 0] * beta**2  # the basis' second derivatives at 0: 2β², 0
+    for arr in (beta, omega, x, w, shapes, tip, coeffs, ddphi_0):
         arr.flags.writeable = False
     return ModeSet(
         beta=beta,
@@ -186,4 +206,6 @@ def _modes(n_modes, rho, EI, length, M_t, J_t, n_gauss) -> ModeSet:
         ddphi=shapes[2],
         phi_l=tip[0],
         dphi_l=tip[1],
+        coeffs=coeffs,
+        ddphi_0=ddphi_0,
     )
