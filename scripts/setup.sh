@@ -3,7 +3,7 @@
 #
 #   1. .venv at the repo root (python3.11: the ros-jazzy-* wheels are cp311 only),
 #   2. pinned dependencies: requirements.txt with constraints.txt,
-#   3. the six ament_python packages under src/ installed *editable* into .venv,
+#   3. the seven ament_python packages under src/ installed *editable* into .venv,
 #   4. `colcon build` of src/ into build/ install/ log/ (proves colcon accepts the workspace),
 #   5. a smoke import of rclpy, flex_plant_sim and the flexarm CLI,
 #   6. the numba caches of the plant, NN, fast-controller and trajectory kernels and of the compiled
@@ -34,7 +34,8 @@ log() { printf 'setup: %s\n' "$*" >&2; }
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 VENV="$ROOT/.venv"
-PACKAGES=(flex_msgs_util flex_plant_sim flex_trajectory flex_slow_nn flex_fast_hinf flex_bringup)
+PACKAGES=(flex_msgs_util flex_plant_sim flex_trajectory flex_slow_nn flex_fast_hinf flex_estimator
+    flex_bringup)
 start=$SECONDS
 
 if [[ ! -x "$VENV/bin/python" ]]; then
@@ -87,9 +88,9 @@ for f in "$VENV/bin/flexarm" "install/flex_plant_sim/lib/flex_plant_sim/plant" \
     fi
 done
 
-# The numba kernels (plant: flex_plant_sim/compiled.py, NN and residual-NN steps:
-# flex_slow_nn/kernels.py,
-# fast step: flex_fast_hinf/kernels.py) compile in 10-25 s on first use; cache=True keeps the machine code in __pycache__ beside
+# The numba kernels (plant: flex_plant_sim/compiled.py, sensors: flex_plant_sim/sensor_kernels.py,
+# NN and residual-NN steps: flex_slow_nn/kernels.py, fast step: flex_fast_hinf/kernels.py,
+# estimator step: flex_estimator/kernels.py) compile in 10-25 s on first use; cache=True keeps the machine code in __pycache__ beside
 # them. Warm them for the editable source tree (.venv/bin/plant, tests) and for colcon's
 # installed copy (`ros2 run`), so no node pays the compile at start-up. backend="numba" and
 # compiled=True fail instead of falling back to numpy.
@@ -131,6 +132,13 @@ st = build_stack("sclc", "tuned")
 assert run_offline(st, 0.01, engine="compiled").outcome == "finished"
 CompiledChain(lambda: st.trajectory, st.slow, st.fast, st.summer, 2, 1e-3, 1000000,
               st.envelope).answer(0, st.sim.x)
+from flex_plant_sim.sensors import SensorModel, sensors_from_dict
+from flex_plant_sim.sensor_kernels import measure_into
+from flex_estimator.core import StateEstimator
+cfg = sensors_from_dict({"motor_encoders": {}, "strain_gauges": {"half_thickness": 1e-3, "noise": 1e-6}})
+sm = SensorModel(s.model, cfg)
+measure_into(*sm.kernel_arrays(), s.x, s.x, z, np.zeros(sm.ny), np.empty(sm.ny))
+StateEstimator(s.model, cfg, 1e-3, compiled=True).step(np.zeros(sm.ny), z)
 print(f"{c.__file__}, {k.__file__}, {fk.__file__} + the compiled chain (numba {c.numba_version()}, {time.perf_counter() - t0:.1f} s)")'
 installed=""
 for d in "$ROOT"/install/*/lib/python*/site-packages; do installed="$d${installed:+:$installed}"; done

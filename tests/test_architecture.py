@@ -24,8 +24,9 @@ ALLOWED = {
     "flex_plant_sim": {"flex_msgs_util"},
     "flex_fast_hinf": {"flex_msgs_util", "flex_plant_sim"},
     "flex_slow_nn": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory"},
+    "flex_estimator": {"flex_msgs_util", "flex_plant_sim"},
     "flex_bringup": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
-                     "flex_fast_hinf"},
+                     "flex_fast_hinf", "flex_estimator"},
 }
 PACKAGES = tuple(ALLOWED)
 #: Modules that may talk ROS (rclpy, message packages); every other module is a ROS-free

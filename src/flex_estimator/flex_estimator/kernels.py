@@ -1,0 +1,105 @@
+"""Compiled estimator step (numba): the scheduled Kalman filter of :mod:`flex_estimator.core`.
+
+:meth:`flex_estimator.core.StateEstimator.step` runs :func:`estimator_step` when numba
+works; :meth:`~flex_estimator.core.StateEstimator.reference_step` (numpy) stays the
+reference and the tests hold the two equal over whole runs. The kernel takes only plain
+arrays (the schedule of :meth:`StateEstimator.kernel_arrays`) and calls no other module's
+compiled code (numba's on-disk cache checks only the file of the function it compiled), so
+the compiled control chain can call it from its own compiled code.
+
+Written by hand: no kept library offers a gain-scheduled Kalman step as one compiled,
+allocation-free call.
+"""
+
+from __future__ import annotations
+
+import math
+
+try:
+    from numba import njit
+except ImportError:  # numba missing: the estimator uses the numpy reference
+    njit = None
+
+__all__ = ["AVAILABLE", "estimator_step"]
+
+
+def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
+    """One estimator update into ``out`` (nz,); returns True when ``out`` is finite.
+
+    Parameters
+    ----------
+    grid : ndarray (g,)
+        Schedule points θ2 over [0, π] [rad], increasing.
+    A, B, K, C : ndarray (g, nz, nz), (g, nz, 2), (g, nz, ny), (g, ny, nx)
+        Model, torque input, steady-state gain and measurement map at each grid point.
+    D : ndarray (ny, 2)
+        Direct torque term of the measurement (zero for every channel of
+        :mod:`flex_plant_sim.sensors`).
+    bias : ndarray (ny,)
+        Known sensor offsets [output units].
+    z : ndarray (nz,)
+        Previous estimate [x (nx); disturbances] (not modified).
+    y : ndarray (ny,)
+        Sensor sample [output units].
+    u : ndarray (2,)
+        Torque held over the period that ended at the sample [N m].
+    predict : bool
+        False for the first sample (correction only).
+    out : ndarray (nz,)
+        The new estimate (written; must not be ``z``).
+
+    Notes
+    -----
+    With i, w the grid interval and weight at |θ2| of ``z`` (wrapped to [0, π], clamped):
+    z⁻ = A(w) z + B(w) u, r = y − C(w) x⁻ − D u − bias, out = z⁻ + K(w) r, each matrix
+    interpolated linearly between grid points i and i + 1.
+    """
+    g_n = grid.shape[0]
+    nz = z.shape[0]
+    ny = y.shape[0]
+    nx = C.shape[2]
+    t = abs((z[1] + math.pi) % (2.0 * math.pi) - math.pi)
+    t = min(max(t, grid[0]), grid[g_n - 1])
+    i = 0
+    while i < g_n - 2 and grid[i + 1] < t:
+        i += 1
+    w = (t - grid[i]) / (grid[i + 1] - grid[i])
+    v = 1.0 - w
+    if predict:
+        for r in range(nz):
+            s = 0.0
+            for c in range(nz):
+                s += (v * A[i, r, c] + w * A[i + 1, r, c]) * z[c]
+            for c in range(2):
+                s += (v * B[i, r, c] + w * B[i + 1, r, c]) * u[c]
+            out[r] = s
+    else:
+        for r in range(nz):
+            out[r] = z[r]
+    # innovation r = y − C x⁻ − D u − bias, then out += K r
+    res = y.copy()
+    for r in range(ny):
+        s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]
+        for c in range(nx):
+            s -= (v * C[i, r, c] + w * C[i + 1, r, c]) * out[c]
+        res[r] = s
+    ok = True
+    for r in range(nz):
+        s = out[r]
+        for c in range(ny):
+            s += (v * K[i, r, c] + w * K[i + 1, r, c]) * res[c]
+        out[r] = s
+        ok = ok and math.isfinite(s)
+    return ok
+
+
+if njit is not None:
+    _compiled = njit(cache=True, nogil=True, error_model="numpy")(_estimator_step)
+else:  # pragma: no cover - numba is a pinned dependency
+    _compiled = None
+
+AVAILABLE = _compiled is not None
+
+#: The compiled kernel (a numba dispatcher), callable from other compiled code with the
+#: arguments of :func:`_estimator_step`.
+estimator_step = _compiled if _compiled is not None else _estimator_step
