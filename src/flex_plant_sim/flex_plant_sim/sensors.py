@@ -435,6 +435,10 @@ class SensorModel:
     model : ArmModel
         The arm the sensors sit on (its mode shapes give the strain and the tip motion).
     config : SensorConfig
+    compiled : bool or None
+        :meth:`measure` runs the numba kernel (:mod:`flex_plant_sim.sensor_kernels`, the
+        code the compiled control chain runs) when True, or when None and numba works;
+        :meth:`from_noise` (numpy) stays the reference.
 
     Attributes
     ----------
@@ -456,7 +460,7 @@ class SensorModel:
         accelerometer's gain.
     """
 
-    def __init__(self, model, config: SensorConfig):
+    def __init__(self, model, config: SensorConfig, compiled: bool | None = None):
         self.model, self.config = model, config
         s = model.slices
         nx = model.nx
@@ -507,6 +511,21 @@ class SensorModel:
         self.has_accel = bool(np.any(self.kind != KIND_LINEAR))
         self.R = np.diag(self.noise_std**2 + self.step**2 / 12.0)
         self.D = np.zeros((self.ny, 2))
+        self._kernel = self._arm = None
+        if compiled is None or compiled:
+            try:
+                from .sensor_kernels import AVAILABLE, measure_into
+
+                if not AVAILABLE:
+                    raise ImportError("numba is not installed")
+                if self.has_accel:
+                    from .compiled import CompiledArm
+
+                    self._arm = CompiledArm(model)
+                self._kernel, self._arrays = measure_into, self.kernel_arrays()
+            except ImportError:
+                if compiled:
+                    raise
 
     # -------------------------------------------------------------------------- maps
     def rng(self) -> np.random.Generator:
@@ -584,14 +603,25 @@ class SensorModel:
         return y
 
     def measure(self, x, u, rng: np.random.Generator, xdot=None) -> np.ndarray:
-        """One sample of the sensors at the state ``x`` (draws ``ny`` normals from ``rng``).
+        """One sample of the sensors at the state ``x`` (draws ``ny`` normals from ``rng``:
+        a block ``rng.standard_normal((n, ny))`` drawn at once gives the same numbers row by
+        row, which is how a compiled loop can take the noise of a whole run).
 
         Returns
         -------
         ndarray (ny,)
             The readings, in the order of :attr:`names` [output units].
         """
-        return self.from_noise(x, u, rng.standard_normal(self.ny), xdot)
+        w = rng.standard_normal(self.ny)
+        if self._kernel is None:
+            return self.from_noise(x, u, w, xdot)
+        x = np.ascontiguousarray(x, dtype=np.float64)
+        u = np.ascontiguousarray(u, dtype=np.float64)
+        if xdot is None:
+            xdot = self._arm.accel(x, u) if self.has_accel else x  # (read only with accels)
+        y = np.empty(self.ny)
+        self._kernel(*self._arrays, x, np.ascontiguousarray(xdot, dtype=np.float64), u, w, y)
+        return y
 
     def kernel_arrays(self) -> tuple:
         """The arrays of :func:`flex_plant_sim.sensor_kernels.measure_into`, in order:

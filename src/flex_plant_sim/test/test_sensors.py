@@ -254,6 +254,17 @@ def test_kernel_equals_the_numpy_model():
         sensor_kernels.measure_into(*arrays, x, xdot, u, w, y)
         ref = sm.from_noise(x, u, w, xdot)
         assert np.allclose(y, ref, rtol=1e-12, atol=1e-15)
+    # measure() runs the kernel (the plant's accelerations from the compiled arm); the same
+    # draws as the numpy path, and a block of draws is the sequence of single draws
+    numpy_sm = SensorModel(model, sensors_from_dict(FULL), compiled=False)
+    assert sm._kernel is not None and numpy_sm._kernel is None
+    r1, r2 = sm.rng(), numpy_sm.rng()
+    block = sm.rng().standard_normal((50, sm.ny))
+    for k in range(50):
+        x = random_state(model, rng)
+        a, b = sm.measure(x, np.zeros(2), r1), numpy_sm.measure(x, np.zeros(2), r2)
+        assert np.allclose(a, b, rtol=1e-9, atol=1e-12)
+        assert np.allclose(a, sm.from_noise(x, np.zeros(2), block[k]), rtol=1e-9, atol=1e-12)
 
 
 # ------------------------------------------------------------------------------ the files
