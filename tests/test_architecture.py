@@ -24,9 +24,9 @@ ALLOWED = {
     "flex_plant_sim": {"flex_msgs_util"},
     "flex_fast_hinf": {"flex_msgs_util", "flex_plant_sim"},
     "flex_slow_nn": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory"},
-    "flex_estimator": {"flex_msgs_util", "flex_plant_sim"},
+    "flex_estimator": {"flex_plant_sim"},
     "flex_bringup": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
-                     "flex_fast_hinf", "flex_estimator"},
+                     "flex_fast_hinf"},
 }
 PACKAGES = tuple(ALLOWED)
 #: Modules that may talk ROS (rclpy, message packages); every other module is a ROS-free
@@ -165,7 +165,8 @@ def test_graph_is_acyclic_and_bringup_is_on_top():
     for p in PACKAGES:
         visit(p)
     assert order[0] == "flex_msgs_util" and order[-1] == "flex_bringup"
-    assert ALLOWED["flex_bringup"] == set(PACKAGES) - {"flex_bringup"}
+    # (flex_estimator's core is in; the deployments wire it in with its node, issue 22)
+    assert ALLOWED["flex_bringup"] == set(PACKAGES) - {"flex_bringup", "flex_estimator"}
 
 
 def test_the_docs_show_the_same_graph():
