@@ -7,8 +7,8 @@ arrays (the schedule of :meth:`StateEstimator.kernel_arrays`) and calls no other
 compiled code (numba's on-disk cache checks only the file of the function it compiled), so
 the compiled control chain can call it from its own compiled code.
 
-Written by hand: no kept library offers a gain-scheduled Kalman step as one compiled,
-allocation-free call.
+Written by hand: no kept library offers a gain-scheduled Kalman step as one compiled call
+(it allocates only the innovation, ny floats).
 """
 
 from __future__ import annotations
