@@ -26,6 +26,7 @@ ALLOWED = {
     "flex_plant_sim": {"flex_msgs_util"},
     "flex_fast_hinf": {"flex_msgs_util", "flex_plant_sim"},
     "flex_slow_nn": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory"},
+    "flex_estimator": {"flex_plant_sim"},
     "flex_chain": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
                    "flex_fast_hinf"},
     "flex_analysis": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",

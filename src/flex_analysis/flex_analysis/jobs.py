@@ -89,7 +89,7 @@ __all__ = [
 META_KEYS = frozenset({"cost", "section", "key", "label"})
 #: The packages whose sources make up a job function's code version.
 PROJECT_PACKAGES = ("flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
-                    "flex_fast_hinf", "flex_chain", "flex_analysis")
+                    "flex_fast_hinf", "flex_estimator", "flex_chain", "flex_analysis")
 #: Libraries whose versions enter the code version (the numbers depend on them).
 LIBRARIES = ("numpy", "scipy", "numba", "llvmlite", "control", "slycot")
 #: Imports that make a module ROS-bound (as tests/test_architecture.py reads them).
