@@ -7,7 +7,7 @@ canvas, no pyplot, a private rc context): both links through their deflected poi
 the title), the hubs and the payload, the undeformed (rigid) arm at the same joint angles as
 a faint ghost, the trace of the drawn tip so far, and the sim time with the true tip
 deflections. The axes are equal and fixed over the whole animation (the box of everything
-drawn). :func:`render_frame_png` draws one such frame to a PNG (the README's picture).
+drawn). :func:`render_frame_png` draws one such frame to a PNG (docs/arm_frame.png).
 
 GIFs are written with :class:`matplotlib.animation.PillowWriter` (Pillow comes with
 matplotlib); MP4 with :class:`matplotlib.animation.FFMpegWriter`, only if ``ffmpeg`` is on

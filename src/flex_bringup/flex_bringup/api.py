@@ -59,7 +59,7 @@ def simulate(controller: str = "snhc", gains: str = DEFAULT_GAINS, duration: flo
     controller : {'snhc', 'sclc'}
         SNHC (NN slow part + H∞ fast part) or SCLC (computed torque + LQR).
     gains : {'paper', 'tuned'}
-        Parameter set of the controllers (README, "Parameter sets").
+        Parameter set of the controllers (docs/PARAMETER_SETS.md).
     duration : float
         Sim time [s].
     dt : float
@@ -103,7 +103,7 @@ class StackRun:
     Attributes
     ----------
     summary : dict
-        The run's ``summary.json`` (schema ``flexarm.run/1``, README "JSON schemas"):
+        The run's ``summary.json`` (schema ``flexarm.run/1``, docs/RUNNING.md, "JSON schemas"):
         ``outcome``, ``metrics``, ``stack`` (steps, rtf, latency, ...), ``config``.
     bag : pathlib.Path
         The recorded bag (a rosbag2 MCAP folder).
@@ -342,7 +342,7 @@ def study(out_dir, *, quick: bool = False, jobs: int | None = None,
     progress : bool
         Progress on stderr.
     scheduler : str, optional
-        Run on Dask: ``tcp://HOST:PORT`` or ``local:N`` (README, "On a cluster").
+        Run on Dask: ``tcp://HOST:PORT`` or ``local:N`` (docs/CLUSTER.md).
     cache : bool or path
         The result cache (True: ``out_dir/cache``; False: run everything); a rerun runs only
         what is missing.

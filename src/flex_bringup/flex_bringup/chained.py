@@ -66,7 +66,7 @@ REALTIME_BACKLOG = 100
 RECORDS_MAX = 60_000
 #: Default DDS rate of the control topics in realtime [Hz] (``publish_rate`` 0) when the
 #: loop thread runs under normal scheduling: the highest rate measured to leave the 1 kHz
-#: loop on time on the 2-core machine (README, "Performance").
+#: loop on time on the 2-core machine (docs/PERFORMANCE.md).
 REALTIME_PUBLISH_RATE = 100.0
 #: ... and when it got SCHED_FIFO (the default, :func:`flex_bringup.config.
 #: realtime_defaults`): every period up to 1 kHz (measured: 6 s at 1 kHz, rtf 0.999997,
@@ -80,7 +80,7 @@ SPIN_NS = 150_000
 #: it is on its schedule again (sim time stays locked to the wall clock, as Gazebo's
 #: real-time update does); later than that it restarts the schedule and the periods in
 #: between are lost (``missed_periods``, real-time factor < 1). The stalls a 2-core
-#: machine gives a loop thread are 1-5 ms (README, "Performance").
+#: machine gives a loop thread are 1-5 ms (docs/PERFORMANCE.md).
 CATCH_UP_PERIODS = 20
 #: Write the chain's controller states back into the node objects every this many periods
 #: (their diagnostics read z_norm, γ, ... from them).

@@ -132,7 +132,7 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
                              "joint_states (the arm's driver)")
     slow_kind, fast_kind = CONTROLLERS[controller]
     # No node needs /clock: the state stamps are the time base (diagnostics carry the
-    # newest answered stamp), so none subscribes to it (issue 14: messages cut).
+    # newest answered stamp), so none subscribes to it (messages cut: docs/PERFORMANCE.md).
     common = {"mode": mode, "control_period": float(control_period), "executor": executor,
               "use_sim_time": False}
     arm = {"arm_params_file": str(params_file or "")}
@@ -204,7 +204,7 @@ def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None
     controller manager, and gets its defaults: SCHED_FIFO priority
     :data:`REALTIME_PRIORITY`, and the last CPU when there is more than one (the
     executor, DDS and recorder threads keep the others; on 2 cores a normal-priority loop
-    loses 1-3 % of its periods to them, measured in the README's "Performance"). Every
+    loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). Every
     other run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE)
     are logged as a warning and the run goes on with normal scheduling.
 

@@ -20,7 +20,7 @@ __all__ = ["EXIT", "SUMMARY_SCHEMA", "RunInputError", "bag_complete",
            "plant_params", "prepare_run_dir", "run_summary"]
 
 SUMMARY_SCHEMA = "flexarm.run/1"
-#: Exit codes of flexarm, the run script and the plant (README, "Exit codes").
+#: Exit codes of flexarm, the run script and the plant (docs/RUNNING.md, "Exit codes").
 EXIT = {"ok": 0, "failed": 1, "usage": 2, "diverged": 3, "stalled": 4, "timeout": 124,
         "interrupted": 130}
 

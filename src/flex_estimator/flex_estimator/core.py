@@ -32,7 +32,7 @@ disturbance states
 
 Why this design (measured on recorded SNHC runs of the nominal plant and of perturbed
 plants of the study's Monte Carlo (draws 0 and 1 and a corner of its ranges), the
-Quanser-like sensor file, for issue 22): prediction with the full nonlinear model (the plant's RK4
+Quanser-like sensor file): prediction with the full nonlinear model (the plant's RK4
 step) and the same at-rest gains is exact on the nominal plant, but without disturbance
 states it ignores the strain gauges (its model is trusted far above them) and on the
 perturbed plants its tip deflections are 42-100 % wrong; with them its error dynamics leave

@@ -184,7 +184,7 @@ class HinfWeights:
 
     @classmethod
     def tuned(cls) -> HinfWeights:
-        """Our tuned weights (physical time; evidence: README "Parameter sets").
+        """Our tuned weights (physical time; evidence: docs/PARAMETER_SETS.md).
 
         W_t = s²/(s + 100)² (control cheap below 100 rad/s, weighted 1 beyond, so the loop
         keeps out of the 1 kHz sampler's reach), W_s = 1000/(s + 100) (deflections weighted

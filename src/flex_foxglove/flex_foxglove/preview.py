@@ -10,7 +10,7 @@ here. Because every path is evaluated on the recorded messages, drawing it also 
 each plotted path resolves to data.
 
 ``python -m flex_foxglove.preview BAG --out FILE.png [--t S]`` draws one (the
-README's picture).
+docs/FOXGLOVE.md's picture).
 """
 
 from __future__ import annotations

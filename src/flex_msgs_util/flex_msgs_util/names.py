@@ -38,10 +38,10 @@ MODES = ("lockstep", "realtime")
 #: process over topics, or one real-time loop calling the cores in sequence.
 DEPLOYMENTS = ("separate", "composed", "chained")
 #: Controller parameter sets: the paper's values as published, our tuned NN, and the residual
-#: NN on the nominal inverse dynamics with the faithful H∞ (README "Parameter sets").
+#: NN on the nominal inverse dynamics with the faithful H∞ (docs/PARAMETER_SETS.md).
 GAIN_SETS = ("paper", "tuned", "residual")
-#: The set a run uses unless told otherwise (README "Parameter sets": the one that meets
-#: the targets of issue 15; `tuned` and `paper` stay selectable).
+#: The set a run uses unless told otherwise (docs/PARAMETER_SETS.md: the one that meets
+#: the residual set's targets; `tuned` and `paper` stay selectable).
 DEFAULT_GAINS = "residual"
 #: Composite controllers: slow and fast parts.
 CONTROLLERS = {"snhc": ("nn", "hinf"), "sclc": ("computed_torque", "lqr")}

@@ -66,7 +66,7 @@ __all__ = [
     "source_param",
 ]
 
-#: Process exit codes of the nodes, the run script and ``flexarm`` (documented in README).
+#: Process exit codes of the nodes, the run script and ``flexarm`` (docs/RUNNING.md, "Exit codes").
 EXIT = {"ok": 0, "failed": 1, "config": 2, "diverged": 3, "stalled": 4, "timeout": 124,
         "sigint": 130, "sigterm": 143}
 

@@ -24,7 +24,7 @@ NN_GAIN_SETS = ("paper", "tuned", "residual")
 #: What the slow loop closes on (both are θ̄ to O(μ)): the link angle θ or the rotor angle α.
 FEEDBACK = ("link", "rotor")
 
-#: Our tuned NN set (see README "Parameter sets" for the evidence behind it). The paper's
+#: Our tuned NN set (docs/PARAMETER_SETS.md has the evidence behind it). The paper's
 #: set is :class:`NNGains`' defaults. K_z and Z_M are cut so that the gain on e_f
 #: (≈ 2.5 N m s/rad) stays below the limit of the non-collocated loop on θ (2.45-3.9
 #: N m s/rad, docs/STUDY.md section 2; the paper's 752.5 is unstable at any period). The

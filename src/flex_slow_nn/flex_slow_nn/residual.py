@@ -130,7 +130,7 @@ class ResidualGains:
                            _check(self.hidden, "hidden", positive=True, integer=True))
 
 
-#: The ``residual`` set (README "Parameter sets"): :class:`ResidualGains`' defaults.
+#: The ``residual`` set (docs/PARAMETER_SETS.md): :class:`ResidualGains`' defaults.
 RESIDUAL_GAINS = dataclasses.asdict(ResidualGains())
 
 

@@ -13,8 +13,9 @@ Rules (the JTC's, except where said):
 * Points are passed rest to rest (velocity and acceleration 0 at every point) unless
   velocities are given; accelerations not given are 0 (not the JTC's: it interpolates
   positions-only points linearly and position-velocity points with cubics, which step the
-  velocity or the acceleration at the points; issue 21 asks for quintics). A field is given
-  for every point or for none (an empty field of a point means "not given").
+  velocity or the acceleration at the points; a flexible arm wants a smooth reference). A
+  field is given for every point or for none (an empty field of a point means "not
+  given").
 * The trajectory ends at rest: a nonzero velocity or acceleration at the last point is
   refused (the reference is held at the last position, as the JTC holds it; planning an
   extra segment to rest would move the arm past the goal for a time nobody chose).

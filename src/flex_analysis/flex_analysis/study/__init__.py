@@ -33,7 +33,7 @@ process pool), :mod:`~flex_analysis.study.plots` (the figures),
 :mod:`~flex_analysis.study.tables` (claims tables, trade-off),
 :mod:`~flex_analysis.study.learning` (learning section, learning-rate sweep, repeated
 trials, the mechanism of failing learning), :mod:`~flex_analysis.study.sets` (the named
-sets against the issue-15 targets), :mod:`~flex_analysis.study.montecarlo` (Monte Carlo,
+sets against their targets), :mod:`~flex_analysis.study.montecarlo` (Monte Carlo,
 scenarios),
 :mod:`~flex_analysis.study.plan` (sizes and jobs), :mod:`~flex_analysis.study.findings` (the
 conclusions), :mod:`~flex_analysis.study.writer` (study.json, study.md,
@@ -136,7 +136,7 @@ stands for NaN / not defined. Top-level keys:
     (:func:`~flex_analysis.study.linear.integral_action`: per loop and K_I the largest
     Re λ of the slow poles).
 ``sets`` : {set name: object}
-    The issue-15 targets of each named set (:data:`SETS`), each with ``met``:
+    The targets of each named set (:data:`SETS`), each with ``met``:
     ``claims`` (``per_seed_holds``, ``holds_in``, ``seeds``), ``rms_6s`` (spreads of
     ``e{i}_rms_rad`` over the seeds, ``sclc``), ``trials`` (``spec``, per trial RMS e,
     norms and probe, ``e{i}_first_rad``, ``e{i}_last_rad``, ``w_norm_max``,

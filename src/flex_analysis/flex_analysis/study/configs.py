@@ -119,7 +119,7 @@ CONFIGS = (
            slow_options=(("rate_mix", 0.0),)),
 )
 
-#: The named sets of the issue-15 targets (study.json ``sets.<name>``): name -> its
+#: The named sets of the residual set's targets (study.json ``sets.<name>``): name -> its
 #: configuration in :data:`CONFIGS`.
 SETS = {"residual": "residual"}
 

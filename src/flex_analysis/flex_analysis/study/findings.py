@@ -396,7 +396,7 @@ def _sets_text(data) -> list[str]:
         t = s["targets"]
         met = [k for k, v in t.items() if v]
         missed = [k for k, v in t.items() if not v]
-        out.append(f"Set '{name}' against the issue-15 targets: met {', '.join(met) or 'none'}; "
+        out.append(f"Set '{name}' against its targets: met {', '.join(met) or 'none'}; "
                    f"missed {', '.join(missed) or 'none'} (study.json sets.{name}).")
         d = s.get("delay_measurement", {}).get("rows", {})
         worst = max(d.items(), key=lambda kv: kv[1].get("e1_ratio") or 0, default=None)

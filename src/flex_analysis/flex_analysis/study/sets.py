@@ -1,4 +1,4 @@
-"""The named sets against the targets of issue 15 (study.json ``sets.<name>``): claims in
+"""The named sets against their targets (study.json ``sets.<name>``): claims in
 every seed, RMS error over 6 s, repeated trials with the weight bound, Monte Carlo, command
 and measurement delay, the 2 ms period, and the linear margins, each measured against SCLC
 on the same plant, each with its target and whether it is met."""
@@ -18,7 +18,7 @@ __all__ = ["SET_DELAYS", "TARGETS"]
 #: Delays [periods] of the delay targets (offline).
 SET_DELAYS = (1, 2, 5, 10)
 
-#: The targets (issue 15), by key: text.
+#: The targets (docs/PARAMETER_SETS.md), by key: text.
 TARGETS = {
     "claims": "claims that hold, 12 s: 6 of 6 in every seed",
     "rms_6s": "RMS e1 / e2 over 6 s ≤ SCLC's",
