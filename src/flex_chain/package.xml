@@ -12,6 +12,7 @@
   <exec_depend>flex_trajectory</exec_depend>
   <exec_depend>flex_slow_nn</exec_depend>
   <exec_depend>flex_fast_hinf</exec_depend>
+  <exec_depend>flex_estimator</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <test_depend>python3-pytest</test_depend>
 

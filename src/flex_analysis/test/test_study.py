@@ -187,7 +187,8 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
                  scen_s=0.1, paper_rotor_s=0.002, n_grid=2, div_s=0.01, set_s=0.1,
                  set_delays=(1,), set_trials=dict(repeat=2, t_move=0.05, t_hold=0.02),
                  mech_trials=dict(repeat=2, t_move=0.05, t_hold=0.02),
-                 mech_configs=("mech_base",), mech_theta2=(0.0,), pole_scan=(0.0,))
+                 mech_configs=("mech_base",), mech_theta2=(0.0,), pole_scan=(0.0,),
+                 est_mc_draws=1)
         return P
 
     monkeypatch.setattr(S, "_sizes", tiny)
@@ -197,9 +198,16 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
     assert on_disk["schema_version"] == S.SCHEMA_VERSION
     for key in ("meta", "design", "mapping_check", "sensor", "slow_poles", "configs",
                 "claims", "config_metrics", "learning", "lr_sweep", "trials", "tradeoff",
-                "monte_carlo", "scenarios", "mechanism", "sets", "conclusions", "figures",
-                "errors"):
+                "monte_carlo", "scenarios", "mechanism", "sets", "estimates", "conclusions",
+                "figures", "errors"):
         assert key in on_disk, key
+    est = on_disk["estimates"]
+    assert set(est["targets"]) == {"rms_ratio", "claims", "q_error", "monte_carlo",
+                                   "encoders_only"}
+    assert est["encoders_only"]["refused"] and "cannot see" in est["encoders_only"]["reason"]
+    main = est["sensor_sets"]["motor_link_gauges"]
+    assert main["outcomes"][0]["outcome"] == "finished" and main["estimate_error"]["rows"] > 0
+    assert est["monte_carlo"]["n_draws"] == 1
     s = on_disk["sets"]["residual"]
     for key in ("claims", "rms_6s", "trials", "monte_carlo", "delay_measurement",
                 "delay_command", "period_2ms", "margins"):
@@ -218,7 +226,7 @@ def test_tiny_study_writes_its_schema(tmp_path, monkeypatch):
     (bare / "study_raw.pkl").write_bytes((tmp_path / "study_raw.pkl").read_bytes())
     d2 = S.rebuild_report(bare, progress=False, figures=False)
     assert d2["figures"] == [] and not list(bare.glob("*.png"))
-    for key in ("claims", "monte_carlo", "sets", "mechanism", "conclusions"):
+    for key in ("claims", "monte_carlo", "sets", "estimates", "mechanism", "conclusions"):
         assert json.dumps(d2[key], sort_keys=True) == json.dumps(d[key], sort_keys=True)
 
 

@@ -49,13 +49,18 @@ class Stack:
     gains: str
     feedback: str = "link"
     envelope: Envelope = dataclasses.field(default_factory=Envelope)
+    #: The controllers on estimates (sensors + estimator), None: on the true state.
+    estimation: object = None
+    #: The plant's initial state (None: at rest at zero).
+    x0: np.ndarray | None = None
 
 
 def build_stack(controller: str = "snhc", gains: str = "tuned", params: ArmParams | None = None,
                 design_params: ArmParams | None = None, substeps: int = 4, *,
                 slow: str | None = None, fast: str | None = None, feedback: str = "link",
                 tracking_error_max: float = 0.5, stop_on_saturation: bool = True,
-                slow_options: dict | None = None, trajectory=None) -> Stack:
+                slow_options: dict | None = None, trajectory=None, sensors=None,
+                allow_unobservable: bool = False, theta0=None, dt: float = 1e-3) -> Stack:
     """Build plant, trajectory, slow and fast controllers and the summer.
 
     Parameters
@@ -84,7 +89,15 @@ def build_stack(controller: str = "snhc", gains: str = "tuned", params: ArmParam
     slow_options : dict, optional
         Passed to the slow controller (e.g. a seed of random initial NN weights).
     trajectory : QuinticTrajectory, optional
-        Default the paper's scenario.
+        Default the paper's scenario (from ``theta0``).
+    sensors : path or SensorConfig, optional
+        Run the controllers on estimates: the plant's sensors of this sensor file and the
+        state estimator on the design model (:class:`flex_chain.estimation.Estimation`;
+        ``allow_unobservable`` as the estimator's). ``dt`` is the period it is designed
+        for (the runs' control period).
+    theta0 : sequence of float, optional
+        The plant's initial link angles [rad], at rest (default [0, 0]); the paper's motion
+        starts there.
     """
     check_choice("controller", controller, tuple(CONTROLLERS))
     check_choice("gains", gains, GAIN_SETS)
@@ -92,14 +105,27 @@ def build_stack(controller: str = "snhc", gains: str = "tuned", params: ArmParam
     design = design_params if design_params is not None else params
     design = dataclasses.replace(design, modes=params.modes)
     sim = Simulator(ArmModel(params), substeps=substeps)
-    traj = trajectory if trajectory is not None else QuinticTrajectory.paper_scenario()
+    x0 = None
+    if theta0 is not None:
+        x0 = np.zeros(sim.model.nx)
+        x0[sim.model.slices["theta"]] = theta0
+        x0[sim.model.slices["alpha"]] = theta0  # at rest, δ = 0
+    paper = QuinticTrajectory.paper_scenario()
+    traj = trajectory if trajectory is not None else (
+        paper if theta0 is None else QuinticTrajectory(theta0, paper.thetaf, paper.duration))
     slow_kind = slow or CONTROLLERS[controller][0]
     fast_kind = fast or CONTROLLERS[controller][1]
     slow_c = make_slow_controller(slow_kind, gains, design, **(slow_options or {}))
     fast_c = make_fast_controller(fast_kind, gains, design)
     env = Envelope.from_params(params, tracking_error_max, stop_on_saturation)
+    estimation = None
+    if sensors is not None:
+        from .estimation import Estimation
+
+        estimation = Estimation(sim.model, ArmModel(design), sensors, dt,
+                                allow_unobservable=allow_unobservable)
     return Stack(params, sim, traj, slow_c, fast_c, TorqueSummer(None), controller, gains,
-                 feedback, env)
+                 feedback, env, estimation, x0)
 
 
 class _Recorder:
@@ -146,7 +172,10 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         ``measure(x, k) -> x_measured``: what the controllers see of the state ``x`` of
         period ``k`` (e.g. sensor noise); default the exact state. An object that also has
         ``noise(rows, nx) -> ndarray`` (additive noise, one row per period, the values
-        ``measure`` adds) runs compiled.
+        ``measure`` adds) runs compiled. A :class:`flex_chain.estimation.Estimation`
+        (``build_stack(sensors=...)`` makes one) runs the controllers on estimates: its
+        ``measure(x, k, u_applied)`` reads the sensors and steps the estimator (compiled
+        too); ``Samples.x_hat`` then holds the estimates.
     delay_periods : int
         The controllers answer state k from the measurement of state k - delay (held at
         state 0 at the start): a measurement delay of that many periods.
@@ -164,6 +193,8 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
     Samples
     """
     check_choice("engine", engine, ENGINES)
+    if measure is None:
+        measure = stack.estimation
     if engine != "reference":
         from .compiled import NotCompilable, compilable, run_compiled
 
@@ -177,7 +208,7 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         if engine == "compiled":
             raise ValueError(f"engine: 'compiled' does not cover this run ({why})")
     sim, model = stack.sim, stack.sim.model
-    sim.reset()
+    sim.reset(stack.x0)
     stack.slow.reset()
     stack.fast.reset()
     period_ns = int(round(dt * 1e9))
@@ -201,11 +232,25 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         lambda _stamp, u_bar, u_f: stack.summer.step(u_bar, u_f),
         model.m, dt, period_ns, stack.envelope)
     seen = collections.deque(maxlen=int(delay_periods) + 1)
+    estimating = measure is not None and getattr(measure, "estimates", False)
+    x_hat = []
+    if estimating:
+        measure.start(n + 1)
     wall0 = time.perf_counter()
     loop.start(0)
     while loop.running:
         k, stamp, x = rec.pending
-        seen.append(x if measure is None else np.asarray(measure(x, k), float))
+        if estimating:  # the sensors read the state, with the torque of the period before
+            try:
+                est = np.asarray(measure(x, k, rec.rows["u_applied"][-1]), float)
+            except ValueError as exc:
+                loop.on_fault(f"the state estimate is not finite ({exc})",
+                              "state_estimator", stamp)
+                break
+            x_hat.append(est)
+            seen.append(est)
+        else:
+            seen.append(x if measure is None else np.asarray(measure(x, k), float))
         try:
             u = chain.answer(stamp, seen[0])
         except ChainFault as exc:
@@ -230,6 +275,8 @@ def run_offline(stack: Stack, duration: float = 6.0, dt: float = 1e-3, *,
         # The last published state may have no answer (the run ended on it).
         fill = math.nan if key in ("z_norm", "w_norm", "v_norm") else nan2
         rows[key] = values + [fill] * (n_rows - len(values))
+    if estimating:
+        rows["x_hat"] = x_hat + [np.full(model.nx, np.nan)] * (n_rows - len(x_hat))
     s = loop.summary()
     return Samples.from_rows(
         rows, model.m, model=model, outcome=s["outcome"] if loop.ended else "stopped",

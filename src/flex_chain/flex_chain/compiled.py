@@ -45,9 +45,11 @@ class NotCompilable(ValueError):
 # ---------------------------------------------------------------------------- the kernels
 def _kernel_sources() -> list[Path]:
     """The chain's source and the source of every kernel module it calls."""
+    import flex_estimator.kernels
     import flex_fast_hinf.kernels
     import flex_plant_sim.compiled
     import flex_plant_sim.loop_kernels
+    import flex_plant_sim.sensors.kernels
     import flex_slow_nn.kernels
     import flex_trajectory.kernels
 
@@ -55,7 +57,8 @@ def _kernel_sources() -> list[Path]:
 
     here = Path(__file__).with_name("kernels.py")
     mods = (kernels_layout, flex_plant_sim.compiled, flex_plant_sim.loop_kernels,
-            flex_slow_nn.kernels, flex_fast_hinf.kernels, flex_trajectory.kernels)
+            flex_slow_nn.kernels, flex_fast_hinf.kernels, flex_trajectory.kernels,
+            flex_plant_sim.sensors.kernels, flex_estimator.kernels)
     return [here, *(Path(m.__file__) for m in mods)]
 
 
@@ -392,6 +395,10 @@ def fault(code: int, arrays: ChainArrays, x, modes: int, t: float, dt: float, en
         except ValueError as exc:
             return ChainFault("torque_summer", str(exc))
         return ChainFault("torque_summer", "u: not finite")
+    from .kernels_layout import F_ESTIMATE
+
+    if code == F_ESTIMATE:
+        return ChainFault("state_estimator", "the state estimate is not finite")
     return ChainFault("trajectory", f"reference not available or not finite at t = {t:.6f} s")
 
 
@@ -476,13 +483,30 @@ def compilable(stack, measure=None) -> str:
         return why
     if getattr(stack.sim, "arm", None) is None:
         return "the plant runs on the numpy backend"
-    if measure is not None and not callable(getattr(measure, "noise", None)):
+    if measure is not None and not (callable(getattr(measure, "noise", None))
+                                    or callable(getattr(measure, "kernel_arrays", None))):
         return "a measurement function without a noise array"
     try:
         chain_arrays(np.zeros(3), stack.slow, stack.fast, feedback=stack.feedback, dt=1e-3)
     except NotCompilable as exc:
         return str(exc)
     return ""
+
+
+def _estimation_args(estimation, rows: int, x0, nx: int) -> tuple:
+    """The trailing arguments of the compiled loops: on estimates (``estimation``, a
+    :class:`flex_chain.estimation.Estimation`) its arrays, else empty ones of the same
+    types (one compiled signature for both)."""
+    if estimation is None:
+        z1, z2, z3 = np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1, 1))
+        return (False, np.zeros(1, dtype=np.int64), z2, z2, z1, z1, z1, z1, z1, False,
+                np.zeros((rows, 0)), z1, z3, z3, z3, z3, z2, z1, np.zeros(nx),
+                np.full((rows, nx), np.nan), np.zeros((rows, 0)))
+    arrays = estimation.kernel_arrays(rows, x0, np.zeros(2))
+    s_arrays, SW, e_arrays, z0 = arrays[:8], arrays[8], arrays[9:16], arrays[16]
+    s_arrays = (np.ascontiguousarray(s_arrays[0], dtype=np.int64), *s_arrays[1:])
+    return (True, *s_arrays, bool(estimation.has_accel), SW, *e_arrays, z0,
+            np.full((rows, nx), np.nan), np.full((rows, SW.shape[1]), np.nan))
 
 
 def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None,
@@ -511,7 +535,7 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
         raise NotCompilable(why)
     K = kernels()
     sim, model = stack.sim, stack.sim.model
-    sim.reset()
+    sim.reset(getattr(stack, "x0", None))
     stack.slow.reset()
     stack.fast.reset()
     period_ns = int(round(dt * 1e9))
@@ -527,8 +551,10 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
     arrays = chain_arrays(program, stack.slow, stack.fast, feedback=stack.feedback, dt=dt,
                           tracking_error=env.tracking_error,
                           summer_limit=stack.summer.torque_limit)
-    noise = (np.zeros((0, nx)) if measure is None
+    estimating = measure is not None and getattr(measure, "estimates", False)
+    noise = (np.zeros((0, nx)) if measure is None or estimating
              else np.ascontiguousarray(measure.noise(rows, nx), dtype=np.float64))
+    est = _estimation_args(measure if estimating else None, rows, sim.x, nx)
     stop = env.stop_on_saturation
     env_arr = np.array([env.torque if stop else math.inf, env.theta, env.speed,
                         env.deflection, env.tip_deflection,
@@ -549,7 +575,8 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
     n_rows, answered, end, code = K.offline_loop(
         n, float(dt), loop_dt, sim.arm.p, int(sim.substeps), plant_limit,
         float(p.torque_max), float(p.torque_rate_max) * loop_dt, env_arr,
-        int(delay_periods), noise, *arrays.args(), X, UA, R, EN, TIPS, every, PW, PV, PN)
+        int(delay_periods), noise, *arrays.args(), X, UA, R, EN, TIPS, every, PW, PV, PN,
+        *est)
     probe = None
     if every:
         steps = np.arange(int(PN[0])) * every
@@ -560,10 +587,14 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
                      reference=R[steps, 0:6].copy())
     last = R[answered - 1] if answered else None
     outcome, cause = "finished", ""
+    XH = est[-2]
     if end == layout.END_CHAIN:
         k = n_rows - 1
-        fx = X[max(k - int(delay_periods), 0)] + (noise[max(k - int(delay_periods), 0)]
-                                                  if noise.shape[0] else 0.0)
+        if estimating:
+            fx = XH[k]
+        else:
+            fx = X[max(k - int(delay_periods), 0)] + (noise[max(k - int(delay_periods), 0)]
+                                                      if noise.shape[0] else 0.0)
         exc = fault(code, arrays, fx, model.m, k * dt, float(dt), env, stack.summer, R[k])
         outcome, cause = "diverged", f"{exc.source}: {exc.reason}"
         R[k] = np.nan
@@ -596,6 +627,7 @@ def run_compiled(stack, duration: float = 6.0, dt: float = 1e-3, *, measure=None
         w_norm=nan_norms[:, 1].copy(), v_norm=nan_norms[:, 2].copy(),
         f_hat=R[:, 17:19].copy(), tip=TIPS[:n_rows, 0:2].copy(),
         tip_deflection=TIPS[:n_rows, 2:4].copy(), energy=EN[:n_rows].copy(),
+        x_hat=XH[:n_rows].copy() if estimating else None,
         modes=model.m, outcome=outcome, cause=cause, t_event_s=(n_rows - 1) * loop_dt,
         meta={"source": "offline", "controller": stack.controller, "gains": stack.gains,
               "feedback": stack.feedback, "wall_s": wall, "engine": "compiled",

@@ -19,7 +19,9 @@ filter) are arrays updated in place.
 :func:`offline_loop` runs a whole lockstep run: the plant step (``zoh_rk4``), the loop's
 rules (the envelope's torque check, saturation and slew, the slew-held stop, the state
 envelope) and :func:`chain_period`, recording every row into preallocated arrays, with an
-optional measurement delay (periods) and additive measurement noise (one row per period).
+optional measurement delay (periods) and additive measurement noise (one row per period),
+or on estimates: the plant's sensors (``measure_into``) and the estimator
+(``estimator_step``) between the plant and the chain (:func:`_estimate`).
 
 Written by hand: no library composes numba kernels into one loop for us.
 """
@@ -34,8 +36,10 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from flex_estimator.kernels import estimator_step
 from flex_fast_hinf.kernels import fast_step_kernel
 from flex_plant_sim.compiled import (
+    accel,
     all_finite,
     energy,
     mass_bias,
@@ -45,6 +49,7 @@ from flex_plant_sim.compiled import (
     zoh_rk4,
 )
 from flex_plant_sim.loop_kernels import limit_into, state_within, torque_within
+from flex_plant_sim.sensors.kernels import measure_into
 from flex_slow_nn.kernels import (
     ct_torque_kernel,
     nn_step_kernel,
@@ -61,6 +66,7 @@ from .kernels_layout import (
     END_STATE,
     END_STOPPED,
     END_TORQUE,
+    F_ESTIMATE,
     F_FAST,
     F_SLOW_INPUT,
     F_SLOW_TORQUE,
@@ -332,10 +338,27 @@ def _outputs(p, x, k, EN, TIPS):
 
 
 @_jit
+def _estimate(k, x, u, p_plant, s_kind, s_C, s_D, s_scale, s_bias, s_std, s_step, s_tip,
+              s_accel, SW, e_grid, e_A, e_B, e_K, e_C, e_D, e_bias, z, zn, y, meas):
+    """The sensors' reading ``y`` of the true state ``x`` of period ``k`` (torque ``u``
+    over the period that ended at it; the noise row ``SW[k]``) and the estimator's update
+    ``zn`` from ``z``; the estimate into ``meas``. False when the estimate is not finite."""
+    xdot = accel(p_plant, x, u) if s_accel else x
+    measure_into(s_kind, s_C, s_D, s_scale, s_bias, s_std, s_step, s_tip, x, xdot, u, SW[k],
+                 y)
+    ok = estimator_step(e_grid, e_A, e_B, e_K, e_C, e_D, e_bias, z, y, u, k > 0, zn)
+    for i in range(meas.shape[0]):
+        meas[i] = zn[i]
+    return ok
+
+
+@_jit
 def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_max, du,
                  env, delay, noise, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
                  p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, X, UA, R,
-                 EN, TIPS, probe_every, PW, PV, PN):
+                 EN, TIPS, probe_every, PW, PV, PN, est_on, s_kind, s_C, s_D, s_scale,
+                 s_bias, s_std, s_step, s_tip, s_accel, SW, e_grid, e_A, e_B, e_K, e_C, e_D,
+                 e_bias, z0, XH, YS):
     """A whole lockstep run (the rules of ``PlantLoop`` in lockstep, ``run_offline``'s order).
 
     Parameters
@@ -374,6 +397,12 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
         copied into ``PW[k // probe_every]``, ``PV[...]`` (shapes (rows, *W.shape),
         (rows, *V.shape)); ``PN[0]`` counts the copies. The slow step has run when the
         chain answered or failed after it (tracking envelope, fast, sum).
+    est_on : bool
+        On estimates: the chain answers the estimator's state (``delay`` and ``noise``
+        unused), from the sensor arrays ``s_*`` (``measure_into``; ``s_accel``: compute
+        the accelerations), the noise ``SW`` (rows, ny), the schedule ``e_*``
+        (``estimator_step``) and the initial estimate ``z0`` (nz,); ``XH`` (rows, nx) and
+        ``YS`` (rows, ny) record the estimates and the readings.
 
     Returns
     -------
@@ -399,10 +428,25 @@ def offline_loop(n_steps, dt, loop_dt, p_plant, substeps, plant_limit, torque_ma
     slewed_run = 0
     k = 0
     with_noise = noise.shape[0] > 0
+    z = z0.copy()
+    zn = np.empty(z0.shape[0])
+    y = np.empty(SW.shape[1])
     while True:
-        j = k - delay if k > delay else 0
-        for i in range(nx):
-            meas[i] = X[j, i] + noise[j, i] if with_noise else X[j, i]
+        if est_on:
+            if not _estimate(k, x, u_applied, p_plant, s_kind, s_C, s_D, s_scale, s_bias,
+                             s_std, s_step, s_tip, s_accel, SW, e_grid, e_A, e_B, e_K, e_C,
+                             e_D, e_bias, z, zn, y, meas):
+                return k + 1, k, END_CHAIN, F_ESTIMATE
+            for i in range(z.shape[0]):
+                z[i] = zn[i]
+            for i in range(nx):
+                XH[k, i] = meas[i]
+            for i in range(y.shape[0]):
+                YS[k, i] = y[i]
+        else:
+            j = k - delay if k > delay else 0
+            for i in range(nx):
+                meas[i] = X[j, i] + noise[j, i] if with_noise else X[j, i]
         code = chain_period(k, k * dt, dt, meas, traj, slow_i, slow_f, W, V, V0, prev, p_slow,
                             fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
                             Gam, limits, R[k])

@@ -5,16 +5,18 @@ layout and how an offline run ended."""
 from __future__ import annotations
 
 __all__ = ["END_CHAIN", "END_FINISHED", "END_SIMULATION", "END_SLEW", "END_STATE", "END_STOPPED",
-           "END_TORQUE", "FAST_HINF", "FAST_LQR", "FAST_NONE", "F_FAST", "F_SLOW_INPUT",
-           "F_SLOW_TORQUE", "F_SLOW_WEIGHTS", "F_SUM", "F_TRACKING", "F_TRAJECTORY", "OK", "OUT",
-           "OUT_SIZE", "SLOW_CT", "SLOW_NN", "SLOW_RESIDUAL", "ST_ANSWERED", "ST_CHAIN",
-           "ST_HAS_STATE", "ST_INTERVAL", "ST_K", "ST_LATENCY", "ST_SIZE", "ST_T0", "ST_WORK",
-           "S_DROPPED", "S_LIMITED", "S_MISSED", "S_OVERRUNS", "S_SIZE", "S_SLEWED",
-           "S_SLEW_RUN", "S_STEPS", "S_T_END", "S_T_FIRST"]
+           "END_TORQUE", "FAST_HINF", "FAST_LQR", "FAST_NONE", "F_ESTIMATE", "F_FAST",
+           "F_SLOW_INPUT", "F_SLOW_TORQUE", "F_SLOW_WEIGHTS", "F_SUM", "F_TRACKING",
+           "F_TRAJECTORY", "OK", "OUT", "OUT_SIZE", "SLOW_CT", "SLOW_NN", "SLOW_RESIDUAL",
+           "ST_ANSWERED", "ST_CHAIN", "ST_HAS_STATE", "ST_INTERVAL", "ST_K", "ST_LATENCY",
+           "ST_SIZE", "ST_T0", "ST_WORK", "S_DROPPED", "S_LIMITED", "S_MISSED", "S_OVERRUNS",
+           "S_SIZE", "S_SLEWED", "S_SLEW_RUN", "S_STEPS", "S_T_END", "S_T_FIRST"]
 
-#: Fault codes of :func:`chain_period` (0: answered) and the part that failed.
+#: Fault codes of :func:`chain_period` (0: answered) and the part that failed; the loops
+#: add the estimator's (a non-finite estimate).
 OK, F_TRAJECTORY, F_SLOW_INPUT, F_SLOW_WEIGHTS, F_SLOW_TORQUE, F_TRACKING, F_FAST, F_SUM = (
     0, 1, 2, 3, 4, 5, 6, 7)
+F_ESTIMATE = 8
 
 #: Slow kinds (``slow_i[0]``): the NN (also its PD + robust ablation, F = G = 0),
 #: computed torque and the residual NN on the nominal inverse dynamics; fast kinds

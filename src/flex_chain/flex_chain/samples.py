@@ -20,10 +20,12 @@ UNITS = {
     "t": "s", "stamps_ns": "ns", "x": "SI (state layout)", "theta_d": "rad",
     "theta_d_dot": "rad/s", "u_bar": "N m", "u_f": "N m", "u": "N m", "u_applied": "N m",
     "e_f": "rad/s", "z_norm": "-", "w_norm": "-", "v_norm": "-", "f_hat": "N m",
-    "tip": "m", "tip_deflection": "m", "energy": "J",
+    "tip": "m", "tip_deflection": "m", "energy": "J", "x_hat": "SI (state layout)",
 }
 
 _ROW_FIELDS = tuple(UNITS)
+#: Fields with the state's layout (the others are one value or two per row).
+_STATE_FIELDS = ("x", "x_hat")
 
 
 def _compiled(model):
@@ -76,6 +78,9 @@ class Samples:
     meta : dict
         Where the samples come from and how the run was made (controller, gains, mode,
         deployment, wall time, steps per second, ...).
+    x_hat : ndarray (N, 8 + 4m)
+        The state estimate the controllers answered (runs on sensors: the estimator's
+        output at each state), NaN where the controllers saw the true state.
     """
 
     t: np.ndarray
@@ -100,6 +105,16 @@ class Samples:
     cause: str = ""
     t_event_s: float = math.nan
     meta: dict = dataclasses.field(default_factory=dict)
+    x_hat: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.x_hat is None:
+            self.x_hat = np.full(np.shape(self.x), np.nan)
+
+    @property
+    def estimated(self) -> bool:
+        """True when the controllers answered state estimates (``x_hat`` holds them)."""
+        return bool(len(self.x_hat)) and bool(np.isfinite(self.x_hat).any())
 
     # ------------------------------------------------------------------ access
     @property
@@ -152,6 +167,11 @@ class Samples:
         for f in _ROW_FIELDS:
             if f in out:
                 continue
+            if f in _STATE_FIELDS:
+                given = rows.get(f)
+                out[f] = (np.full(x.shape, np.nan) if given is None or len(given) != n
+                          else np.asarray(given, float).reshape(x.shape))
+                continue
             scalar = f in ("z_norm", "w_norm", "v_norm", "energy")
             given = rows.get(f)
             if given is None or len(given) != n:
@@ -183,7 +203,7 @@ class Samples:
         import json
 
         with np.load(path, allow_pickle=False) as z:
-            kw = {f: z[f] for f in _ROW_FIELDS}
+            kw = {f: z[f] for f in _ROW_FIELDS if f in z.files}  # old files: no x_hat
             return cls(modes=int(z["modes"]), outcome=str(z["outcome"]),
                        cause=str(z["cause"]), t_event_s=float(z["t_event_s"]),
                        meta=json.loads(str(z["meta"])), **kw)

@@ -59,6 +59,10 @@ class Config:
         Further options of :func:`flex_slow_nn.factory.make_slow_controller`.
     dt : float
         Control period [s].
+    sensors : str
+        The controllers on estimates from this shipped sensor file
+        (:data:`flex_plant_sim.sensors.SHIPPED`: 'quanser', 'motor_link_gauges', ...);
+        '' (default): on the true state.
     """
 
     name: str
@@ -71,6 +75,7 @@ class Config:
     seeded: bool = False
     slow_options: tuple = ()
     dt: float = DT
+    sensors: str = ""
 
     def with_(self, **kw) -> Config:
         """A copy with fields replaced."""
@@ -230,4 +235,23 @@ def make_stack(config: Config, seed: int | None = None, params: ArmParams | None
                         slow_options=opts, trajectory=trajectory or QuinticReference())
     stack.fast = _fast_controller(config, design)
     stack.controller = config.name
+    if config.sensors:  # the same estimator for every configuration: on the design arm
+        from flex_chain.estimation import Estimation
+        from flex_plant_sim.sensors import shipped_sensor_file
+
+        stack.estimation = Estimation(stack.sim.model, _design_model(design),
+                                      shipped_sensor_file(config.sensors), config.dt)
     return stack
+
+
+_MODEL_CACHE: dict = {}
+
+
+def _design_model(design: ArmParams):
+    """The controllers' arm model (cached per worker: its clamped-mass modes take ms)."""
+    from flex_plant_sim.model import ArmModel
+
+    key = tuple(sorted(design.to_dict().items()))
+    if key not in _MODEL_CACHE:
+        _MODEL_CACHE[key] = ArmModel(design)
+    return _MODEL_CACHE[key]

@@ -11,6 +11,7 @@ from flex_plant_sim.params import ArmParams
 
 from ..metrics import T_D
 from .configs import CONFIGS, DT, MECHANISM, SETS, _by_name
+from .estimates import _estimate_jobs
 from .montecarlo import SCENARIOS, mc_draw
 from .runs import _analysis_job, _job
 from .sets import SET_DELAYS
@@ -25,7 +26,8 @@ def _sizes(quick: bool) -> dict:
                 mc_configs=("tuned", "sclc", *SETS.values()),
                 mc_ablations={"residual_nn_off": 200})
     if quick:
-        return dict(sets, set_seeds=(0,), set_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
+        return dict(sets, set_seeds=(0,), est_seeds=(0,), est_mc_draws=2,
+                    set_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
                     mech_trials=dict(repeat=3, t_move=T_D, t_hold=1.0),
                     mech_configs=("mech_base", "mech_G0", "mech_lqr"),
                     mech_theta2=(0.0,),
@@ -37,7 +39,7 @@ def _sizes(quick: bool) -> dict:
                     mc_draws=2, mc_s=5.0, scen_s=2.0, paper_rotor_s=0.1, n_grid=3,
                     div_s=0.1, sensor_fast=("paper",), pole_scan=(0.0, math.pi / 6,
                                                                    math.pi / 2))
-    return dict(sets, set_seeds=(0, 1, 2, 3, 4),
+    return dict(sets, set_seeds=(0, 1, 2, 3, 4), est_seeds=(0, 1, 2, 3, 4), est_mc_draws=200,
                 set_trials=dict(repeat=20, t_move=T_D, t_hold=1.0),
                 mech_trials=dict(repeat=4, t_move=T_D, t_hold=1.0),
                 mech_configs=tuple(c.name for c in MECHANISM),
@@ -145,6 +147,8 @@ def _plan(P: dict, scenarios: dict | None = None) -> list[dict]:
         jobs.append(_job(cfg[name], P["scen_s"], seed=0, cost=P["scen_s"] / DT,
                          section="scenario", key=("nominal", name), tag="nominal"))
     jobs += _set_jobs(P, cfg) + _mechanism_jobs(P, cfg)
+    if "est_seeds" in P:
+        jobs += _estimate_jobs(P)
     return jobs
 
 

@@ -231,6 +231,8 @@ def run_case(job: dict) -> dict:
             res["decay_compare"] = _decay_compare(samples)
         if traj is not None and job.get("trials"):
             res["trials"] = _trial_metrics(samples, traj)
+        if samples.estimated:
+            res["estimate"] = estimate_errors(samples)
         fields = job.get("series") or ()
         if fields:
             res["series"] = _downsample(samples, int(job.get("every", 10)), fields)
@@ -241,6 +243,36 @@ def run_case(job: dict) -> dict:
         res["error"] = f"{type(exc).__name__}: {exc}"
     res["wall_s"] = time.perf_counter() - t0
     return res
+
+
+def estimate_errors(samples) -> dict:
+    """How far the estimate the controllers answered was from the true state, over the run
+    (rows where both are finite): per state group the RMS error, the RMS of the truth and
+    their ratio (``q``: every modal coordinate; ``q_ij`` each), and the tip deflection
+    v_i(l) of the estimate against the true one."""
+    from flex_plant_sim.types import state_slices
+
+    x, xh = np.asarray(samples.x), np.asarray(samples.x_hat)
+    ok = np.isfinite(x).all(axis=1) & np.isfinite(xh).all(axis=1)
+    out: dict = dict(rows=int(ok.sum()))
+    if not ok.any():
+        return out
+    x, xh = x[ok], xh[ok]
+    sl = state_slices(samples.modes)
+
+    def row(truth, est):
+        err = float(np.sqrt(np.mean((est - truth) ** 2)))
+        ref = float(np.sqrt(np.mean(truth ** 2)))
+        return dict(rms_error=err, rms=ref, ratio=err / ref if ref > 0 else math.nan)
+
+    for group in ("theta", "alpha", "q", "theta_dot", "alpha_dot", "q_dot"):
+        out[group] = row(x[:, sl[group]], xh[:, sl[group]])
+    m = samples.modes
+    for i in range(2):
+        for j in range(m):
+            c = sl["q"].start + i * m + j
+            out[f"q{i + 1}{j + 1}"] = row(x[:, c], xh[:, c])
+    return out
 
 
 def _decay_compare(samples) -> dict:

@@ -15,6 +15,7 @@ from pathlib import Path
 from ..compare import _dump_json, to_jsonable
 from ..metrics import DECAY_MIN_SEGMENTS, T_D
 from .configs import BASELINE, DT, _by_name
+from .estimates import _estimates_markdown, _estimates_section
 from .findings import _f, _mrad, conclusions
 from .learning import _learning_section, _lr_section, _mechanism_section, _trials_section
 from .montecarlo import MC_METRICS, _mc_section, _scenario_section
@@ -109,6 +110,8 @@ def _report(out_dir, quick, jobs, P, plan, results, t0, progress, figures=True) 
                          if "mech_trials" in P else {})
     data["sets"] = (_sets_section(sec, data["claims"], data["monte_carlo"], P, _bounds)
                     if P.get("sets") else {})
+    data["estimates"] = (_estimates_section(sec, claim_runs, P) if "est_seeds" in P
+                         else {})
     data["conclusions"] = conclusions(data)
     figs = _figures(out_dir, data, claim_runs, sec) if figures else []
     data["figures"] = [str(Path(f).name) for f in figs]
@@ -208,6 +211,7 @@ def _markdown(data: dict) -> str:
                             f"{_f(v['baseline'])}" for k, v in x["deciding"].items())
             L.append(f"| {_esc(x['claim'])} | {verdict} | {x['holds_in']} | {_esc(dec)} |")
     L += _sets_markdown(data)
+    L += _estimates_markdown(data, _f, _yes)
     L += _mechanism_markdown(data)
     # learning
     lr = data.get("lr_sweep") or {}

@@ -9,6 +9,7 @@ from .model import (  # noqa: F401
     KIND_ACCEL1,
     KIND_ACCEL2,
     KIND_LINEAR,
+    SHIPPED,
     AccelerometerSet,
     EncoderSet,
     SensorConfig,
@@ -17,9 +18,10 @@ from .model import (  # noqa: F401
     StrainGaugeSet,
     load_sensors,
     sensors_from_dict,
+    shipped_sensor_file,
     tip_normal_accelerations,
 )
 
 __all__ = ["CHANNEL_UNITS", "AccelerometerSet", "EncoderSet", "SensorConfig", "SensorError",
-           "SensorModel", "StrainGaugeSet", "load_sensors", "sensors_from_dict",
-           "tip_normal_accelerations"]
+           "SHIPPED", "SensorModel", "StrainGaugeSet", "load_sensors", "sensors_from_dict",
+           "shipped_sensor_file", "tip_normal_accelerations"]

@@ -64,10 +64,38 @@ __all__ = [
     "SensorError",
     "SensorModel",
     "StrainGaugeSet",
+    "SHIPPED",
     "load_sensors",
     "sensors_from_dict",
+    "shipped_sensor_file",
     "tip_normal_accelerations",
 ]
+
+#: The shipped sensor files (``config/`` of this package), by short name.
+SHIPPED = {"quanser": "sensors_quanser_2dsfl.yaml",
+           "motor_link_gauges": "sensors_motor_link_gauges.yaml",
+           "encoders_only": "sensors_encoders_only.yaml"}
+
+
+def shipped_sensor_file(name: str) -> Path:
+    """The path of a shipped sensor file (:data:`SHIPPED`): the source tree's
+    ``src/flex_plant_sim/config/`` or the install's ``share/flex_plant_sim/config/``.
+
+    Raises
+    ------
+    SensorError
+        An unknown name, or the file is nowhere to be found.
+    """
+    if name not in SHIPPED:
+        raise SensorError(f"sensors: expected one of {', '.join(sorted(SHIPPED))}, got "
+                          f"{name!r}")
+    here = Path(__file__).resolve()
+    for root in here.parents:
+        for cand in (root / "config" / SHIPPED[name],
+                     root / "share" / "flex_plant_sim" / "config" / SHIPPED[name]):
+            if cand.is_file():
+                return cand
+    raise SensorError(f"sensors: the shipped file {SHIPPED[name]} is not installed")
 
 #: Channel kinds of the kernel (:mod:`flex_plant_sim.sensors.kernels`): a linear row of C, or
 #: the tip accelerometer of link 1 or link 2.
