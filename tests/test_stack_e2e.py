@@ -32,6 +32,7 @@ from flex_analysis.recording import bag_to_samples  # noqa: E402
 from flex_bringup.chained import run_chained  # noqa: E402
 from flex_bringup.stack import run_in_process  # noqa: E402
 from flex_chain.closed_loop import build_stack, run_offline  # noqa: E402
+from flex_trajectory.core import QuinticTrajectory  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -241,6 +242,114 @@ def test_chained_bag_holds_every_period(tmp_path, mode):
     assert from_bag.outcome == "finished"
     assert_same(from_bag, got, keys=("x", "u_applied", "theta_d"), n=answered)
     assert_same(from_bag.rows(answered), got.rows(answered), keys=("u_bar", "u_f", "u"))
+
+
+def _rms_e(samples, t0=0.0, t1=np.inf):
+    """RMS of the link-angle tracking error θd − θ over t0 <= t < t1 [rad] (both joints)."""
+    t = np.asarray(samples.t)
+    sel = (t >= t0) & (t < t1) & np.isfinite(samples.theta_d[:, 0])
+    e = samples.theta_d[sel] - samples.x[sel, 0:2]
+    return np.sqrt(np.mean(e**2, axis=0))
+
+
+def test_chained_realtime_with_the_clock_as_stamps_tracks_as_the_sim_stamps_do():
+    """A driver's stamps (the ROS clock, the loop's own timer) in the chained loop: the
+    stamps are wall-clock time one period apart, the motion time starts at the first state
+    and the tracking is the lockstep run's (the physics runs over the measured periods)."""
+    with private_context() as ctx:
+        got = run_chained("sclc", "tuned", duration=1.0, mode="realtime", context=ctx,
+                          extra={"plant": {"stamps": "clock", "rt_priority": 0, "cpu": -1}})
+    assert got.outcome == "finished", got.meta.get("cause")
+    stamps = np.asarray(got.stamps_ns)
+    assert stamps[0] > 1_700_000_000 * 10**9  # the epoch's clock, not k x period
+    step = np.diff(stamps)
+    assert (step > 0).all() and abs(np.median(step) - 1_000_000) < 50_000
+    assert got.t[0] == 0.0 and abs(got.t[-1] - 1.0) < 0.01
+    lockstep = offline("sclc", 1.0)
+    ratio = _rms_e(got) / _rms_e(lockstep)
+    assert (ratio < 1.25).all() and (ratio > 0.8).all(), ratio
+
+
+def _send_goal_at(ctx, motion_time_s, positions, seconds, sent):
+    """A thread that sends one goal to /trajectory/joint_trajectory once the references
+    reach ``motion_time_s`` (its own node and executor on ``ctx``)."""
+    import threading
+
+    from builtin_interfaces.msg import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from flex_msgs_util.msgs import stamp_to_ns
+    from flex_msgs_util.names import JOINTS
+    from flex_msgs_util.qos import control_qos
+
+    node = rclpy_node("goal_sender", ctx)
+    pub = node.create_publisher(JointTrajectory, "/trajectory/joint_trajectory", 10)
+    first = []
+
+    def on_ref(msg):
+        stamp = stamp_to_ns(msg.header.stamp)
+        first.append(stamp) if not first else None
+        if not sent and (stamp - first[0]) * 1e-9 >= motion_time_s:
+            goal = JointTrajectory(joint_names=list(JOINTS))
+            sec = int(seconds)
+            goal.points = [JointTrajectoryPoint(positions=list(positions), time_from_start=(
+                Duration(sec=sec, nanosec=int(round((seconds - sec) * 1e9)))))]
+            pub.publish(goal)
+            sent.append((stamp - first[0]) * 1e-9)
+
+    node.create_subscription(JointTrajectory, "reference", on_ref, control_qos())
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    thread = threading.Thread(target=ex.spin, daemon=True)
+    thread.start()
+    return ex, node
+
+
+def rclpy_node(name, ctx):
+    from rclpy.node import Node
+
+    return Node(name, context=ctx)
+
+
+def test_a_second_goal_is_followed_by_the_chained_loop():
+    """A second goal after the paper motion (the JTC way, on ~/joint_trajectory) reaches
+    the compiled loop through its second program buffer: the reference goes on without a
+    jump, reaches the goal at its time, and the tracking over it is the first motion's
+    (RMS within 1.5x, the hardware path's target)."""
+    goal, seconds, sent = (1.0, 0.2), 3.0, []
+    with private_context() as ctx:
+        # 2 s after the first motion: its residual oscillation (time constant about 1.4 s)
+        # has mostly decayed; right after it, it dominates the RMS (docs/HARDWARE.md)
+        ex, node = _send_goal_at(ctx, 6.0, goal, seconds, sent)
+        try:
+            got = run_chained("snhc", "residual", duration=9.5, mode="realtime", context=ctx,
+                              extra={"plant": {"rt_priority": 0, "cpu": -1}})
+        finally:
+            ex.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+    assert got.outcome == "finished", got.meta.get("cause")
+    assert sent, "no reference reached the goal sender"
+    t, ref = np.asarray(got.t), np.asarray(got.theta_d)
+    ok = np.isfinite(ref[:, 0])
+    t, ref = t[ok], ref[ok]
+    # the new motion started after the goal was sent (the drain is a few periods behind)
+    paper = QuinticTrajectory.paper_scenario()
+    paper_pos = np.array([paper.sample(v).pos for v in t])
+    left = np.abs(ref - paper_pos).max(axis=1) > 1e-9
+    assert left.any(), "the reference never left the paper motion"
+    t_switch = t[np.argmax(left)]
+    assert sent[0] <= t_switch < sent[0] + 0.1, (sent, t_switch)
+    # no jump: the largest step of the reference is the kind of step of a smooth motion
+    steps = np.abs(np.diff(ref, axis=0)).max(axis=1)
+    assert steps.max() < 5e-3 * 1.0, steps.max()  # < 5 rad/s at 1 ms
+    # the goal is reached at its time and held
+    end = t >= t_switch + seconds + 0.01
+    assert end.any()
+    np.testing.assert_allclose(ref[end], np.tile(goal, (end.sum(), 1)), atol=1e-9)
+    first = _rms_e(got, 0.0, paper.duration)
+    second = _rms_e(got, t_switch, t_switch + seconds)
+    assert (second <= 1.5 * np.maximum(first, 1e-4)).all(), (first, second)
 
 
 # --------------------------------------------------------------------------- run script

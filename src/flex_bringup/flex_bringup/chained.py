@@ -135,9 +135,15 @@ class ChainedStack:
         fast, summer = nodes["fast_controller"], nodes["torque_summer"]
         self.recorder = nodes.get(RECORDER)
         self.compiled = False
+        # On estimates: the plant's sensors and the estimator run inside the loop.
+        self.estimation = _estimation(nodes)
         # The trajectory holds the measured posture at activation: in this loop the first
-        # state is the plant's initial one, stamped 0.
-        traj.begin(plant.loop.stamp_ns, plant.sim.x[0:2])
+        # state is the plant's initial one (stamped 0, or by the clock in hardware style;
+        # the loop sets the origin when it starts).
+        first = (plant.sim.x if self.estimation is None else
+                 self.estimation.first_estimate(plant.sim.x, plant.loop.u_applied))
+        traj.begin(plant.loop.stamp_ns, first[0:2])
+        traj.on_new_trajectory = self._new_trajectory  # goals at run time
         try:
             from flex_chain.compiled import CompiledChain
 
@@ -173,8 +179,17 @@ class ChainedStack:
         # The EventsExecutor of rclpy 7.1.6 has no guard conditions: a 1 ms steady timer on
         # the executor thread drains the queue instead.
         self._drain_timer = plant.create_timer(DRAIN_PERIOD_S, self.drain, clock=plant.steady)
+        #: What publishes the estimates and the sensors' readings of the records (an object
+        #: with ``emit(stamp_ns, x_hat, y, u_applied)``; None: nothing to publish).
+        self.estimate_tap = None
         self._thread = None
         self.error = None
+
+    def _new_trajectory(self, trajectory) -> None:
+        """The trajectory node accepted a goal (executor thread): the loop samples it from
+        its next period (the compiled loop: the other program buffer, then the switch)."""
+        if self.ring is not None:
+            self.ring.swap_program(trajectory)
 
     def _tap(self, nodes):
         """Put a :class:`_Tap` in front of every publisher the publisher side uses, and
@@ -368,6 +383,8 @@ class ChainedStack:
             apply_realtime(plant.p("rt_priority"), plant.p("cpu"), plant.get_logger())
             if not loop.lockstep:  # before the first period: the drain reads it each time
                 self._set_publish_rate(fifo=_fifo())
+            if loop.clock_stamps:  # hardware style: stamps from the plant's ROS clock
+                loop.stamp_offset_ns = plant.get_clock().now().nanoseconds - time.monotonic_ns()
             period = plant.period_ns
             while not loop.running and not loop.ended and not self._stop.is_set():
                 # An in-process recorder gets the records directly; it only has to hear
@@ -376,6 +393,8 @@ class ChainedStack:
                               else plant.missing(), time.monotonic_ns())
                 if not loop.running:
                     time.sleep(0.02)
+            self.chain.origin_ns = int(loop.stamp_ns)  # the Python chains' motion time
+            self.nodes["trajectory"].origin_ns = int(loop.stamp_ns)
             if self.ring is not None and loop.running:
                 self.ring.run(self)
                 return
@@ -482,12 +501,45 @@ class _Ring:
         self.SUA = np.zeros((self.cap + 1, 2))
         self.SR = np.full((self.cap + 1, _L.OUT_SIZE), np.nan)
         self.ST = np.zeros((self.cap + 1, _L.ST_SIZE), dtype=np.int64)
+        est = stack.estimation
+        ny = est.sensors.ny if est is not None else 0
+        self.SXH = np.full((self.cap + 1, nx), np.nan)
+        self.SY = np.full((self.cap + 1, ny), np.nan)
+        # two trajectory programs of one length and the one that runs (goals at run time)
+        from flex_trajectory.kernels import SEGMENTS_CAPACITY
+
+        self._capacity = SEGMENTS_CAPACITY
+        first = self._program(stack.nodes["trajectory"].trajectory)
+        self.progs = np.zeros((2, first.size))
+        self.progs[0] = first
+        self.psel = np.zeros(1, dtype=np.int64)
         self.head = np.zeros(1, dtype=np.int64)
         self.tail = np.zeros(1, dtype=np.int64)
         self.ctrl = np.zeros(1, dtype=np.int64)
         self.stats = np.zeros(_L.S_SIZE)
         self.taken = 0  # records drained
         self.ended = None  # (end, code, k) once the kernel returned
+        self.origin = 0  # stamp of the motion's start [ns] (set when the kernel starts)
+
+    def _program(self, trajectory) -> np.ndarray:
+        """A trajectory's program at the buffers' fixed length (a piecewise trajectory
+        padded to the segment capacity)."""
+        try:
+            return np.ascontiguousarray(trajectory.program(capacity=self._capacity),
+                                        dtype=np.float64)
+        except TypeError:  # a trajectory without segments (a quintic): its own program
+            return np.ascontiguousarray(trajectory.program(), dtype=np.float64)
+
+    def swap_program(self, trajectory) -> None:
+        """Write ``trajectory``'s program into the buffer that does not run, then switch to
+        it (the loop reads the selector at every period: it sees one whole program)."""
+        prog = self._program(trajectory)
+        if prog.size != self.progs.shape[1]:
+            raise ValueError(f"trajectory program of {prog.size} values, the loop's buffers "
+                             f"hold {self.progs.shape[1]}")
+        other = 1 - int(self.psel[0])
+        self.progs[other] = prog
+        self.psel[0] = other  # an aligned 8-byte store: after the program (x86-64 order)
 
     def pending(self) -> range:
         """Records written and not yet drained (a sized range)."""
@@ -512,13 +564,20 @@ class _Ring:
         steps = loop.cfg.steps if loop.cfg.steps is not None else 2**62
         limit = sim.torque_limit
         stack.chain.arrays.load()
+        est = _est_args(stack.estimation, steps, x, loop.u_applied, plant.model.nx,
+                        self.SXH, self.SY)
+        stamp0 = int(loop.stamp_ns)
+        self.origin = stamp0
+        stack.nodes["trajectory"].origin_ns = stamp0  # the motion's time is from here
+        args = stack.chain.arrays.args()
         self.ended = kernels().chained_loop(
             not loop.lockstep, int(steps), int(loop.k), x, float(stack.chain.dt), loop_dt,
             int(loop.period_ns), int(SPIN_NS), int(CATCH_UP_PERIODS * loop.period_ns),
             sim.arm.p, int(sim.substeps),
             np.inf if limit is None else float(limit), float(loop.cfg.torque_max),
-            float(loop.cfg.torque_rate_max) * loop_dt, env_arr, *stack.chain.arrays.args(),
-            self.SX, self.SUA, self.SR, self.ST, self.head, self.tail, self.ctrl, self.stats)
+            float(loop.cfg.torque_rate_max) * loop_dt, env_arr, self.progs, self.psel,
+            *args[1:], self.SX, self.SUA, self.SR, self.ST, self.head, self.tail, self.ctrl,
+            self.stats, bool(loop.clock_stamps), stamp0, int(loop.stamp_offset_ns), *est)
         end, code, k = self.ended
         answered = [j % self.cap for j in range(int(self.head[0]))[-2:]
                     if self.ST[j % self.cap, _L.ST_ANSWERED]]
@@ -538,6 +597,9 @@ class _Ring:
         loop.k = int(k)
         sim.x = x.copy()
         row = (int(self.head[0]) - 1) % self.cap
+        if loop.clock_stamps and self.head[0] > 0:  # the measured span is the sim time
+            loop._stamp = int(self.ST[row, _L.ST_STAMP])
+            loop.t_sim = (loop._stamp - self.origin) * 1e-9
         loop.u_applied = self.SUA[row].copy() if self.ST[row, _L.ST_HAS_STATE] else \
             loop.u_applied
         loop._slewed_run = int(st[_L.S_SLEW_RUN])
@@ -596,14 +658,17 @@ class _Ring:
         period_ns = plant.period_ns
         dt = stack.chain.dt
         keep = plant.keep_history
+        estimator = stack.estimate_tap
         from flex_trajectory.core import Reference
+
+        ua = loop.u_applied
 
         last_row = None
         for j in range(self.taken, head):
             row = j % self.cap
             st = self.ST[row]
             k = int(st[_L.ST_K])
-            stamp = k * period_ns
+            stamp = int(st[_L.ST_STAMP])
             behind = (not send) or (not lockstep and head - j > REALTIME_BACKLOG)
             sent = False
             if st[_L.ST_HAS_STATE]:
@@ -621,9 +686,12 @@ class _Ring:
                 sent |= stack._send_state((k, stamp, x, ua, False), behind)
             else:  # the state the loop started from, published before (the kernel has a copy)
                 x = plant.sim.x
+            if estimator is not None and np.isfinite(self.SXH[row, 0]):
+                estimator.emit(stamp, self.SXH[row], self.SY[row], ua if st[
+                    _L.ST_HAS_STATE] else loop.u_applied)
             if st[_L.ST_ANSWERED]:
                 out = self.SR[row]
-                t = k * dt
+                t = (stamp - self.origin) * 1e-9 if loop.clock_stamps else k * dt
                 ref = Reference._trusted(t, out[0:2].copy(), out[2:4].copy(),
                                          out[4:6].copy())
                 last = (ref, out[6:8].copy(), out[8:10].copy(), out[10:12].copy())
@@ -644,6 +712,43 @@ class _Ring:
             loop.k = int(self.ST[last_row, _L.ST_K])
             loop.counts["steps"] = int(self.stats[_L.S_STEPS])
             loop.counts["overruns"] = int(self.stats[_L.S_OVERRUNS])
+
+
+#: Periods of sensor noise drawn before a run on estimates (then it repeats: 17 min at 1 kHz).
+NOISE_ROWS_MAX = 2**20
+
+
+def _estimation(nodes):
+    """The plant's sensors and the estimator of a run on estimates, None without: from the
+    plant's ``sensors_file`` parameter, on the slow controller's (the design) arm; the
+    estimator node's estimator when there is one (its schedule is designed already)."""
+    plant = nodes["plant"]
+    if not plant.has_parameter("sensors_file") or not plant.p("sensors_file"):
+        return None
+    from flex_chain.estimation import Estimation
+    from flex_plant_sim.model import ArmModel
+
+    node = nodes.get("state_estimator")
+    est = getattr(node, "estimator", None)
+    design = ArmModel(nodes["slow_controller"].arm)
+    allow = bool(node.p("allow_unobservable")) if node is not None and node.has_parameter(
+        "allow_unobservable") else False
+    return Estimation(plant.model, design, plant.p("sensors_file"), plant.control_period,
+                      allow_unobservable=allow, estimator=est)
+
+
+def _est_args(estimation, steps: int, x0, u0, nx: int, SXH, SY) -> tuple:
+    """The chained loop's trailing arguments: on estimates the sensors' and the estimator's
+    arrays (noise for the run, at most :data:`NOISE_ROWS_MAX` periods), else empty ones."""
+    if estimation is None:
+        z1, z2, z3 = np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1, 1))
+        return (False, np.zeros(1, dtype=np.int64), z2, z2, z1, z1, z1, z1, z1, False,
+                np.zeros((1, 0)), z1, z3, z3, z3, z3, z2, z1, np.zeros(nx), SXH, SY)
+    rows = int(min(int(steps) + 1, NOISE_ROWS_MAX))
+    arrays = estimation.kernel_arrays(rows, x0, np.asarray(u0, float))
+    s_arrays, SW, e_arrays, z0 = arrays[:8], arrays[8], arrays[9:16], arrays[16]
+    s_arrays = (np.ascontiguousarray(s_arrays[0], dtype=np.int64), *s_arrays[1:])
+    return (True, *s_arrays, bool(estimation.has_accel), SW, *e_arrays, z0, SXH, SY)
 
 
 def _fifo() -> bool:

@@ -60,10 +60,12 @@ def samples_from_nodes(nodes: dict, dt: float, meta: dict | None = None) -> Samp
                             "f_hat")}
     nan2 = np.full(2, np.nan)
     period_ns = plant.period_ns
+    origin = plant.history[0]["stamp"] if plant.history else 0  # the motion's start
     for h in plant.history:
         s = h["stamp"]
         rows["stamps_ns"].append(s)
-        rows["t"].append((s // period_ns) * dt)
+        k, rest = divmod(s - origin, period_ns)
+        rows["t"].append(k * dt if rest == 0 else (s - origin) * 1e-9)
         rows["x"].append(h["x"])
         rows["u_applied"].append(h["u_applied"])
         r, sl = by["trajectory"].get(s), by["slow_controller"].get(s)

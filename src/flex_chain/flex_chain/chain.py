@@ -54,6 +54,9 @@ class ControlChain:
         self.modes, self.dt, self.period_ns = int(modes), float(dt), int(period_ns)
         self.envelope = envelope if envelope is not None else Envelope()
         self.last = None  # (reference, u_bar, u_f, u) of the newest answer
+        #: Stamp of the motion's start [ns]: the time of a state is its stamp from it (0:
+        #: the simulator's stamps, k * period from 0).
+        self.origin_ns = 0
 
     def answer(self, stamp_ns: int, x) -> np.ndarray:
         """The command u [N m] answering the state ``x`` stamped ``stamp_ns``.
@@ -64,8 +67,9 @@ class ControlChain:
             The tracking error left the envelope, or a core failed (non-finite values,
             overflow, a singular matrix); the message names the part.
         """
-        k, rest = divmod(int(stamp_ns), self.period_ns)
-        t = k * self.dt if rest == 0 else stamp_ns * 1e-9
+        tau_ns = int(stamp_ns) - self.origin_ns  # the motion's time: from its start
+        k, rest = divmod(tau_ns, self.period_ns)
+        t = k * self.dt if rest == 0 else tau_ns * 1e-9
         state = ArmState.from_vector(x, self.modes, t)
         try:
             ref = self.reference(stamp_ns, t)

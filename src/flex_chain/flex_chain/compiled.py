@@ -442,6 +442,7 @@ class CompiledChain:
                                    summer_limit=getattr(summer, "torque_limit", None))
         self.out = np.full(layout.OUT_SIZE, np.nan)
         self.last = None
+        self.origin_ns = 0  # stamp of the motion's start [ns] (as ControlChain's)
 
     def answer(self, stamp_ns: int, x) -> np.ndarray:
         """The command u [N m] answering the state ``x`` stamped ``stamp_ns``.
@@ -453,8 +454,9 @@ class CompiledChain:
         """
         from flex_trajectory.core import Reference
 
-        k, rest = divmod(int(stamp_ns), self.period_ns)
-        t = k * self.dt if rest == 0 else stamp_ns * 1e-9
+        tau_ns = int(stamp_ns) - self.origin_ns  # the motion's time: from its start
+        k, rest = divmod(tau_ns, self.period_ns)
+        t = k * self.dt if rest == 0 else tau_ns * 1e-9
         obj = self._trajectory()
         a = self.arrays
         if obj is not self._traj_obj:

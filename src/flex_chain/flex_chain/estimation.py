@@ -111,6 +111,13 @@ class Estimation:
             self._started = True
         return self.estimator.step(y, np.asarray(u, float))
 
+    def first_estimate(self, x0, u0) -> np.ndarray:
+        """The estimate the chain answers at the first state ``x0`` (torque ``u0``): the
+        first reading's, corrected once (what every engine computes first; the trajectory
+        starts from its posture)."""
+        self.start(1)
+        return self(x0, 0, u0)
+
     # ------------------------------------------------------------------ compiled
     def kernel_arrays(self, rows: int, x0, u0) -> tuple:
         """The arrays the compiled loops take: the sensors' (``measure_into``), the noise

@@ -93,6 +93,7 @@ from .kernels_layout import (
     ST_INTERVAL,
     ST_K,
     ST_LATENCY,
+    ST_STAMP,
     ST_T0,
     ST_WORK,
 )
@@ -608,9 +609,12 @@ def _commit(head, row, cap):
 
 @_jit
 def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catchup_ns,
-                 p_plant, substeps, plant_limit, torque_max, du, env, traj, slow_i, slow_f,
-                 W, V, V0, prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L,
-                 x_w, Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats):
+                 p_plant, substeps, plant_limit, torque_max, du, env, progs, psel, slow_i,
+                 slow_f, W, V, V0, prev, p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv,
+                 grid, K, L, x_w, Phi, Gam, limits, SX, SUA, SR, ST, head, tail, ctrl, stats,
+                 clock_stamps, stamp0, stamp_offset, est_on, s_kind, s_C, s_D, s_scale,
+                 s_bias, s_std, s_step, s_tip, s_accel, SW, e_grid, e_A, e_B, e_K, e_C, e_D,
+                 e_bias, z0, SXH, SY):
     """The chained deployment's loop from state ``k`` (already published) to the end of the
     run, in one call without the GIL.
 
@@ -643,7 +647,12 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
     p_plant ... du, env
         As :func:`offline_loop`. The torque applied over the period that ended at the
         published state is read from the ring's spare row, ``SUA[cap]``.
-    traj ... limits
+    progs, psel : ndarray (2, L), ndarray int64 (1,)
+        Two trajectory programs (:mod:`flex_trajectory.kernels`) and which one runs: read
+        at every period, so a goal at run time is a new program written into the other
+        row and ``psel`` flipped (by another thread, between periods: the loop sees the
+        whole of one program or the whole of the other).
+    slow_i ... limits
         As :func:`chain_period`.
     SX, SUA, SR, ST : ndarray (cap + 1, ...)
         The ring (row ``cap`` is the spare row of dropped records).
@@ -651,6 +660,17 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
         Records written, records consumed, stop request.
     stats : ndarray (S_SIZE,)
         Counters (kernels_layout.S_*), updated in place.
+    clock_stamps : bool
+        Hardware style (realtime): each state is stamped with the clock,
+        ``stamp0`` (the published state's, from the ROS clock) plus the time since the loop
+        answered it, the plant steps over the measured time since the previous state
+        (bounded to [0.1, 10] periods, with enough RK4 substeps), the chain's time is the
+        stamp from ``stamp0`` and the run ends after ``n_steps`` periods of sim time; else
+        state k is stamped ``k * period_ns`` (``stamp_offset`` unused: the caller's offset
+        of the ROS clock to the monotonic one, kept for a caller that wants it).
+    est_on ... SY
+        On estimates, as :func:`offline_loop`'s (the noise row of period k is
+        ``SW[k % rows]``); ``SXH``, ``SY`` (cap + 1, nx / ny) are ring columns too.
 
     Returns
     -------
@@ -669,14 +689,40 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
     ulim = np.empty(2)
     u_applied = SUA[cap].copy()  # the caller puts the published state's torque there
     slewed_run = int(stats[S_SLEW_RUN])
+    meas = np.empty(nx)
+    z = z0.copy()
+    zn = np.empty(z0.shape[0])
+    y = np.empty(SW.shape[1])
+    n_w = SW.shape[0]
+    stamp = stamp0
+    t_sim = 0.0
     # ---- answer the published state
     row = _slot(head, tail, ctrl, cap, realtime, stats, ts)
     if row < 0:
         return END_STOPPED, 0, k
     t0 = monotonic_ns(ts)
-    code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow, fast_i,
-                        p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits,
-                        SR[row])
+    if est_on:
+        if not _estimate(k % n_w, x, u_applied, p_plant, s_kind, s_C, s_D, s_scale, s_bias,
+                         s_std, s_step, s_tip, s_accel, SW, e_grid, e_A, e_B, e_K, e_C, e_D,
+                         e_bias, z, zn, y, meas):
+            code = F_ESTIMATE
+        else:
+            code = OK
+            for i in range(z.shape[0]):
+                z[i] = zn[i]
+            for i in range(nx):
+                SXH[row, i] = meas[i]
+            for i in range(y.shape[0]):
+                SY[row, i] = y[i]
+    else:
+        code = OK
+        for i in range(nx):
+            meas[i] = x[i]
+    if code == OK:
+        code = chain_period(k, 0.0 if clock_stamps else k * dt, dt, meas,
+                            progs[_volatile_load(psel, 0)], slow_i, slow_f, W, V, V0, prev,
+                            p_slow, fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w,
+                            Phi, Gam, limits, SR[row])
     t1 = monotonic_ns(ts)
     stats[S_T_FIRST] = t1
     ST[row, ST_K] = k
@@ -687,6 +733,7 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
     ST[row, ST_WORK] = t1 - t0
     ST[row, ST_CHAIN] = t1 - t0
     ST[row, ST_T0] = t0
+    ST[row, ST_STAMP] = stamp
     _commit(head, row, cap)
     if code != OK:
         stats[S_T_END] = t1
@@ -694,6 +741,8 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
     u = SR[row, 10:12].copy()
     deadline = t1
     last_tick = -1
+    t_first = t1  # the published state's time on the loop's clock
+    t_prev = t1
     while True:
         if _volatile_load(ctrl, 0) != 0:
             stats[S_T_END] = monotonic_ns(ts)
@@ -737,7 +786,17 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
         if plant_limit < math.inf:
             for i in range(2):
                 u_int[i] = min(max(u_int[i], -plant_limit), plant_limit)
-        xn = zoh_rk4(p_plant, x, u_int, h, substeps)
+        if clock_stamps:  # the arm moved over the measured time since the previous state
+            span = (t0 - t_prev) * 1e-9
+            span = min(max(span, 0.1 * loop_dt), 10.0 * loop_dt)
+            n_sub = max(substeps, int(math.ceil(substeps * span / loop_dt)))
+            xn = zoh_rk4(p_plant, x, u_int, span / n_sub, n_sub)
+            t_sim += span
+            t_prev = t0
+            stamp = stamp0 + (t0 - t_first)  # the clock's, from the published state's
+        else:
+            xn = zoh_rk4(p_plant, x, u_int, h, substeps)
+            stamp = (k + 1) * period_ns
         if not all_finite(xn):
             stats[S_T_END] = t0
             return END_SIMULATION, 0, k
@@ -760,11 +819,13 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
         ST[row, ST_ANSWERED] = 0
         ST[row, ST_INTERVAL] = interval
         ST[row, ST_T0] = t0
+        ST[row, ST_STAMP] = stamp
         v = tip_deflections(p_plant, x)
         ended = -1
         if not state_within(x, m, v, env[1:5]):
             ended = END_STATE
-        elif realtime and k >= n_steps:
+        elif realtime and ((k >= n_steps) if not clock_stamps
+                           else (t_sim >= n_steps * loop_dt - 0.5 * loop_dt)):
             ended = END_FINISHED
         if ended >= 0:
             for i in range(SR.shape[1]):
@@ -774,11 +835,30 @@ def chained_loop(realtime, n_steps, k, x, dt, loop_dt, period_ns, spin_ns, catch
             _commit(head, row, cap)
             stats[S_T_END] = t2
             return ended, 0, k
-        # ---- the chain answers the new state
+        # ---- the chain answers the new state (on estimates: the sensors and the estimator
+        # first)
         t1 = monotonic_ns(ts)
-        code = chain_period(k, k * dt, dt, x, traj, slow_i, slow_f, W, V, V0, prev, p_slow,
-                            fast_i, p_fast, fast_J, fast_ks, Kw_inv, grid, K, L, x_w, Phi,
-                            Gam, limits, SR[row])
+        code = OK
+        if est_on:
+            if not _estimate(k % n_w, x, u_applied, p_plant, s_kind, s_C, s_D, s_scale,
+                             s_bias, s_std, s_step, s_tip, s_accel, SW, e_grid, e_A, e_B, e_K,
+                             e_C, e_D, e_bias, z, zn, y, meas):
+                code = F_ESTIMATE
+            else:
+                for i in range(z.shape[0]):
+                    z[i] = zn[i]
+                for i in range(nx):
+                    SXH[row, i] = meas[i]
+                for i in range(y.shape[0]):
+                    SY[row, i] = y[i]
+        else:
+            for i in range(nx):
+                meas[i] = x[i]
+        if code == OK:
+            tau = (stamp - stamp0) * 1e-9 if clock_stamps else k * dt
+            code = chain_period(k, tau, dt, meas, progs[_volatile_load(psel, 0)], slow_i,
+                                slow_f, W, V, V0, prev, p_slow, fast_i, p_fast, fast_J,
+                                fast_ks, Kw_inv, grid, K, L, x_w, Phi, Gam, limits, SR[row])
         t2 = monotonic_ns(ts)
         ST[row, ST_ANSWERED] = 1 if code == OK else 0
         ST[row, ST_LATENCY] = t2 - t1

@@ -9,8 +9,8 @@ __all__ = ["END_CHAIN", "END_FINISHED", "END_SIMULATION", "END_SLEW", "END_STATE
            "F_SLOW_INPUT", "F_SLOW_TORQUE", "F_SLOW_WEIGHTS", "F_SUM", "F_TRACKING",
            "F_TRAJECTORY", "OK", "OUT", "OUT_SIZE", "SLOW_CT", "SLOW_NN", "SLOW_RESIDUAL",
            "ST_ANSWERED", "ST_CHAIN", "ST_HAS_STATE", "ST_INTERVAL", "ST_K", "ST_LATENCY",
-           "ST_SIZE", "ST_T0", "ST_WORK", "S_DROPPED", "S_LIMITED", "S_MISSED", "S_OVERRUNS",
-           "S_SIZE", "S_SLEWED", "S_SLEW_RUN", "S_STEPS", "S_T_END", "S_T_FIRST"]
+           "ST_SIZE", "ST_STAMP", "ST_T0", "ST_WORK", "S_DROPPED", "S_LIMITED", "S_MISSED",
+           "S_OVERRUNS", "S_SIZE", "S_SLEWED", "S_SLEW_RUN", "S_STEPS", "S_T_END", "S_T_FIRST"]
 
 #: Fault codes of :func:`chain_period` (0: answered) and the part that failed; the loops
 #: add the estimator's (a non-finite estimate).
@@ -41,7 +41,9 @@ END_FINISHED, END_CHAIN, END_TORQUE, END_SLEW, END_SIMULATION, END_STATE = 0, 1,
 #: it, the tick interval, the command latency (state to answer), the period's work and the
 #: chain's part of it [ns], and the tick time (monotonic clock) [ns].
 ST_K, ST_HAS_STATE, ST_ANSWERED, ST_INTERVAL, ST_LATENCY, ST_WORK, ST_CHAIN, ST_T0 = range(8)
-ST_SIZE = 8
+#: ... and the state's stamp [ns] (k * period_ns, or the clock's in hardware style).
+ST_STAMP = 8
+ST_SIZE = 9
 
 #: The chained loop's counters (``stats``, float64): steps, overruns, missed periods,
 #: periods held by the slew-rate limit, limited commands, records dropped (the ring full

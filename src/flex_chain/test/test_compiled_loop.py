@@ -325,11 +325,19 @@ def _chained_kernel_args(stack, cap, realtime, n_steps, period_ns=1_000_000,
                 ctrl=np.zeros(1, dtype=np.int64), stats=np.zeros(L.S_SIZE))
     p = stack.params
     x = stack.sim.x.copy()
+    progs = np.stack([arrays.traj, arrays.traj])  # the loop's two program buffers
+    psel = np.zeros(1, dtype=np.int64)
+    nx = stack.sim.model.nx
+    z1, z2, z3 = np.zeros(1), np.zeros((1, 1)), np.zeros((1, 1, 1))
+    no_estimator = (False, np.zeros(1, dtype=np.int64), z2, z2, z1, z1, z1, z1, z1, False,
+                    np.zeros((1, 0)), z1, z3, z3, z3, z3, z2, z1, np.zeros(nx),
+                    np.full((cap + 1, nx), np.nan), np.zeros((cap + 1, 0)))
     args = (realtime, n_steps, 0, x, 1e-3, 1e-3, period_ns, 150_000, catchup_ns,
             stack.sim.arm.p, 4,
-            np.inf, p.torque_max, p.torque_rate_max * 1e-3, env_arr, *arrays.args(),
+            np.inf, p.torque_max, p.torque_rate_max * 1e-3, env_arr, progs, psel,
+            *arrays.args()[1:],
             ring["SX"], ring["SUA"], ring["SR"], ring["ST"], ring["head"], ring["tail"],
-            ring["ctrl"], ring["stats"])
+            ring["ctrl"], ring["stats"], False, 0, 0, *no_estimator)
     return args, ring, x
 
 

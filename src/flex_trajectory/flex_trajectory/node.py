@@ -68,6 +68,11 @@ SCENARIOS = ("paper", "hold")
 class TrajectoryNode(ManagedNode):
     """Reference publisher (see the module docstring)."""
 
+    #: ``on_new_trajectory(trajectory)``, called before an accepted goal replaces the
+    #: running trajectory (the chained deployment's loop takes its program); it may raise
+    #: ValueError to refuse it.
+    on_new_trajectory = None
+
     PARAMS = (
         ParamSpec("thetaf", _PAPER.thetaf.tolist(), "goal link angles of the paper scenario",
                   unit="rad", length=len(JOINTS)),
@@ -167,10 +172,15 @@ class TrajectoryNode(ManagedNode):
         counted, logged refusal when it is refused."""
         tau_now = self.motion_time(self._last[0])
         try:
-            self.trajectory = replace_goal(self.trajectory, tau_now, points,
-                                           start_in=start_in, limits=self.limits)
+            new = replace_goal(self.trajectory, tau_now, points, start_in=start_in,
+                               limits=self.limits)
+            if self.on_new_trajectory is not None:  # a loop that samples a program
+                self.on_new_trajectory(new)
         except GoalRefused as exc:
             return self.refuse_goal(exc.reason, f"{what}: {exc}")
+        except ValueError as exc:  # the loop cannot take it (e.g. its program's size)
+            return self.refuse_goal("loop", f"{what}: {exc}")
+        self.trajectory = new
         self.counts["goals_accepted"] += 1
         end = self.trajectory.end
         goal = np.round(self.trajectory.sample(end).pos, 6).tolist()
