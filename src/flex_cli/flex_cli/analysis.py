@@ -175,6 +175,15 @@ def cmd_sweep(a) -> int:
 def cmd_bench(a) -> int:
     from flex_bench import suite as bench
 
+    if a.hardware:
+        from flex_bench import hardware
+
+        note(a, "bench: the hardware path's figures (about four minutes)")
+        res = hardware.run_hardware(progress=not a.quiet)
+        if a.out:
+            Path(a.out).write_text(_json(res))
+        print(_json(res) if a.json else hardware.format_hardware(res))
+        return 0
     note(a, "bench: measuring (--quick: a few minutes; the full set: about half an hour)")
     res = bench.run_benchmarks(quick=a.quick, runs=a.runs, progress=not a.quiet)
     if a.out:
@@ -254,6 +263,9 @@ def add_commands(sub) -> None:
     p = subparser(sub, "bench", "performance benchmarks: message floor, offline, lockstep and "
                   "realtime of every deployment")
     p.add_argument("--quick", action="store_true", help="a smaller set (a few minutes)")
+    p.add_argument("--hardware", action="store_true",
+                   help="instead: the hardware path's figures (clock stamps, a misbehaving "
+                   "driver, another start, a second goal, a lost state; docs/HARDWARE.md)")
     p.add_argument("--runs", type=int, default=None, metavar="N",
                    help="runs of each measurement (default 3; 1 with --quick)")
     p.add_argument("--out", default=None, metavar="FILE", help="also write the JSON here")

@@ -204,6 +204,10 @@ class PlantLoop:
         self.stamp_offset_ns = 0
         self._stamp = 0  # hardware style: stamp of the newest published state
         self.t_sim = 0.0  # sim time [s] (hardware style: the sum of the measured intervals)
+        #: Hardware style: t_sim [s] when the first command arrived (None before). A driver
+        #: publishes from its start; the stack answers once it is up, and the run's duration
+        #: counts from there (the states before it, at rest, are not part of the motion).
+        self.t_first_command = None
         self._rng = np.random.default_rng(config.seed)
 
     # ------------------------------------------------------------------ state
@@ -289,6 +293,10 @@ class PlantLoop:
             self._advance(u, now_ns)
             return "applied"
         if self.clock_stamps:  # a driver applies the newest command that arrived
+            if self.t_first_command is None:
+                self.t_first_command = self.t_sim
+                self.sink.log("info", f"first command after {self.t_sim:.3f} s of states: "
+                              "the run's duration counts from here")
             self._cmd = (u, stamp_ns, now_ns)
             self._latency(stamp_ns, now_ns)
             return "accepted"
@@ -487,9 +495,10 @@ class PlantLoop:
 
     def _ended_by_time(self) -> bool:
         """Realtime: the run's duration is reached (hardware style: in sim time, the sum
-        of the measured intervals; else in periods)."""
+        of the measured intervals, from the first command; else in periods)."""
         if self.clock_stamps:
-            return self.t_sim >= self.cfg.steps * self.dt - 0.5 * self.dt
+            return (self.t_sim - (self.t_first_command or 0.0)
+                    >= self.cfg.steps * self.dt - 0.5 * self.dt)
         return self.k >= self.cfg.steps
 
     def _publish(self, now_ns, resend=False):
@@ -547,6 +556,7 @@ class PlantLoop:
             "published": c["published"], "resends": c["resends"], "stale": c["stale"],
             "future": c["future"], "after_end": c["after_end"],
             "stamps": self.cfg.stamps, "dropped": c["dropped"], "repeated": c["repeated"],
+            "first_command_s": self.t_first_command,
             "watchdog_trips": c["watchdog_trips"], "watchdog_periods": c["watchdog_periods"],
             "overruns": c["overruns"], "missed_periods": c["missed_periods"],
             "slew_limited_fraction": (c["slew_limited"] / c["limited"] if c["limited"]

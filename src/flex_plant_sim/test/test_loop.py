@@ -341,3 +341,66 @@ def test_compiled_rules_give_the_reference_verdicts():
             x[i] = rng.choice([rng.uniform(-12, 12), math.nan, math.inf, 0.1, -0.1])
             v = rng.choice([0.0, 0.05, 0.1, 0.1000001, math.nan, -math.inf], 2).astype(float)
             assert lk.state_within(x, m, v, bounds) == (env.check_state(x, m, v) == ""), (x, v)
+
+
+def test_hardware_style_stamps_steps_and_ends_as_a_driver_does():
+    """stamps 'clock': each state is stamped with the injected time plus the ROS clock's
+    offset, the physics runs over the measured interval (the same arm stepped once over
+    that interval by hand), the newest command is applied whatever state it answers, and
+    the run's duration counts from the first command (states at rest before it)."""
+    offset = 1_798_000_000 * 10**9
+    loop, sink = make("realtime", stamps="clock", steps=100)
+    loop.stamp_offset_ns = offset
+    loop.start(0)
+    assert sink.states[0][1] == offset and loop.running
+    ref = Simulator(MODEL, substeps=4)
+    ref.reset()
+    t = 0
+    for gap in (P, P, 3 * P // 2, P // 2, P):  # a driver's timer: jittered periods
+        t += gap
+        loop.tick(t)
+        ref.substeps = max(4, ref.min_substeps(gap * 1e-9))
+        ref.step(np.zeros(2), gap * 1e-9)  # no command yet: the watchdog's zero torque
+        ref.substeps = 4
+        assert sink.states[-1][1] == offset + t
+    np.testing.assert_array_equal(loop.sim.x, ref.x)
+    assert loop.summary(t)["first_command_s"] is None
+    # a command answering an older state is applied at the next tick (the newest wins)
+    assert loop.on_command(offset + P, [0.02, -0.01], t + P // 4) == "accepted"
+    assert loop.on_command(offset + 2 * P, [0.03, 0.0], t + P // 2) == "accepted"
+    t += P
+    loop.tick(t)
+    np.testing.assert_array_equal(loop.u_applied, [0.03, 0.0])
+    t_cmd = loop.t_first_command
+    assert t_cmd == pytest.approx(5e-3) and loop.running
+    assert any("duration counts from here" in text for _, text in sink.logs)
+    while loop.running:  # commands keep coming: the run ends 100 periods after the first
+        loop.on_command(loop.stamp_ns, [0.03, 0.0], t + P // 2)
+        t += P
+        loop.tick(t)
+    assert loop.status == "finished"
+    assert loop.t_sim - t_cmd == pytest.approx(0.1, abs=0.6e-3)
+    assert loop.summary(t)["sim_time_s"] == pytest.approx(loop.t_sim)
+
+
+def test_hardware_style_drops_and_repeats_are_seeded_and_counted():
+    """A misbehaving driver: drops (stepped, not published) and repeats (published twice)
+    at the configured rates, the same for the same seed."""
+    def run(seed):
+        loop, sink = make("realtime", stamps="clock", steps=None, drop_rate=0.1,
+                          repeat_rate=0.05, seed=seed)
+        loop.start(0)
+        for k in range(1, 2001):
+            loop.tick(k * P)
+        return loop, sink
+
+    loop, sink = run(3)
+    c = loop.counts
+    assert c["steps"] == 2000 and 150 < c["dropped"] < 250 and 50 < c["repeated"] < 130
+    assert c["published"] == 1 + 2000 - c["dropped"] + c["repeated"]
+    repeats = [s for s in sink.states if s[4]]
+    assert len(repeats) == c["repeated"]
+    stamps = [s[1] for s in sink.states if not s[4]]
+    assert len(set(stamps)) == len(stamps)  # a dropped state's stamp never appears
+    again, _ = run(3)
+    assert again.counts == c and run(4)[0].counts["dropped"] != c["dropped"]
