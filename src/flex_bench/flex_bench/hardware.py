@@ -408,7 +408,8 @@ def format_hardware(res: dict) -> str:
                      f"{pair(f['fixed_ratio'])}; {pair(f['measured_ratio'])}",
                      "fixed within 1 % of measured"))
     width = [max(len(str(r[i])) for r in rows) for i in range(3)]
-    lines = ["| " + " | ".join(str(c).ljust(w) for c, w in zip(r, width)) + " |" for r in rows]
+    lines = ["| " + " | ".join(str(c).ljust(w) for c, w in zip(r, width, strict=True)) + " |"
+             for r in rows]
     lines.insert(1, "|" + "|".join("-" * (w + 2) for w in width) + "|")
     return "\n".join(lines)
 
