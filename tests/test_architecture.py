@@ -34,8 +34,8 @@ ALLOWED = {
     "flex_foxglove": {"flex_msgs_util"},
     "flex_bringup": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
                      "flex_fast_hinf", "flex_chain", "flex_analysis", "flex_foxglove"},
-    "flex_bench": {"flex_msgs_util", "flex_plant_sim", "flex_slow_nn", "flex_chain",
-                   "flex_foxglove", "flex_bringup"},
+    "flex_bench": {"flex_msgs_util", "flex_plant_sim", "flex_trajectory", "flex_slow_nn",
+                   "flex_chain", "flex_foxglove", "flex_bringup"},
     "flex_cli": {"flex_msgs_util", "flex_plant_sim", "flex_fast_hinf", "flex_analysis",
                  "flex_foxglove", "flex_bringup", "flex_bench"},
 }

@@ -13,6 +13,10 @@
   <exec_depend>flex_chain</exec_depend>
   <exec_depend>flex_foxglove</exec_depend>
   <exec_depend>flex_bringup</exec_depend>
+  <exec_depend>flex_trajectory</exec_depend>
+  <exec_depend>trajectory_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
