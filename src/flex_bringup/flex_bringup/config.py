@@ -11,6 +11,7 @@ so a run is configured the same way in every deployment. :func:`stack_yaml` is
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 
@@ -105,7 +106,8 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     plant : {'sim', 'external'}
         ``sim``: the simulator; ``external``: the arm of ``source`` (a driver node), the
         stack without the simulator, run by :mod:`flex_bringup.lifecycle_manager`
-        (``wait``: seconds for its first state).
+        (``wait``: seconds for its first state); the summer then saturates u at the arm's
+        ``torque_max``.
     stamps, jitter, drop_rate, repeat_rate : str, float
         The simulator's stamps (``clock``: hardware style) and its misbehaviour.
     theta0 : sequence of float, optional
@@ -162,6 +164,13 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         del out["plant"]
         for node in ("trajectory", "slow_controller", "fast_controller"):
             out[node]["source.joint_states"] = str(source)
+        # No simulator enforces the actuator's limit: the summer saturates u at the arm's
+        # torque_max (its parameter file; the paper's 2 N m), the driver's own limit behind.
+        from flex_plant_sim.params import load_params
+
+        limit = load_params(params_file or None).torque_max
+        if math.isfinite(limit) and limit > 0:
+            out["torque_summer"]["torque_limit"] = float(limit)
         out["lifecycle_manager"].update(manager_mode="external", source=str(source),
                                         wait=float(wait), duration=float(duration),
                                         summary_file=str(summary_file),

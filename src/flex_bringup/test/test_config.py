@@ -40,6 +40,19 @@ def test_run_overrides_refuse_bad_choices_with_the_option_name():
         run_overrides(deployment="cloud")
 
 
+def test_an_external_arm_gets_the_summer_saturated_at_its_torque_limit(tmp_path):
+    """No simulator checks the actuator's limit on an external arm: the summer saturates u
+    at the arm's torque_max (the parameter file's; the paper's 2 N m by default)."""
+    out = run_overrides("snhc", mode="realtime", plant="external", source="arm_driver")
+    assert "plant" not in out and out["torque_summer"]["torque_limit"] == 2.0
+    arm = tmp_path / "arm.yaml"
+    arm.write_text("torque_max: 0.5\n")
+    out = run_overrides("snhc", mode="realtime", params_file=str(arm), plant="external",
+                        source="arm_driver")
+    assert out["torque_summer"]["torque_limit"] == 0.5
+    assert "torque_limit" not in run_overrides("snhc")["torque_summer"]  # the plant limits
+
+
 def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypatch):
     """Like ros2_control_node's thread (priority 50), only where one loop is the stack."""
     import os
