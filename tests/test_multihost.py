@@ -438,7 +438,12 @@ def write_params(tmp_path: Path, bag: Path) -> list:
                     "--bag", str(bag), "--deployment", "separate", "--out", str(params)],
                    cwd=ROOT, check=True, timeout=120, capture_output=True)
     overrides = tmp_path / "overrides.yaml"
-    write_params_file(overrides, {"plant": PLANT_OVERRIDES}, header="tests/test_multihost.py")
+    # The nodes are started one by one here, as a user's ``ros2 run`` would, with no
+    # lifecycle manager: each configures and activates itself (the run script's params.yaml
+    # sets autostart false because its manager sequences them).
+    write_params_file(overrides, {"plant": PLANT_OVERRIDES,
+                                  **{n: {"autostart": True} for n in CONTROLLERS}},
+                      header="tests/test_multihost.py")
     args = ["--params-file", str(STACK_YAML)] if STACK_YAML.is_file() else []
     return [*args, "--params-file", str(params), "--params-file", str(overrides)]
 

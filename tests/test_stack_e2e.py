@@ -455,7 +455,10 @@ def test_run_script_lockstep_records_every_topic(tmp_path):
                 ) <= 0.31e9  # log time is sim time
         for _, channel, _, _ in reader.iter_decoded_messages():
             seen[channel.topic] = seen.get(channel.topic, 0) + 1
-    assert seen == counts
+    # a topic the recorder subscribed to that carried nothing (e.g. a lifecycle node's
+    # transition_event when its transitions came before the match) has a channel and no
+    # message; the footer reader lists topics by their messages
+    assert seen == {topic: n for topic, n in counts.items() if n}
 
     # The separate processes reproduce the offline loop too (same float64 through CDR).
     got = bag_to_samples(bag)
