@@ -29,6 +29,20 @@ disturbance states
   estimator_step` does the same): with w the interpolation weight at the previous
   estimate's θ2,
   z⁻ = A(θ2) z + B(θ2) u,  r = y − C(θ2) x⁻ − D u − bias,  z = z⁻ + K(θ2) r.
+- Measured intervals (a driver's jitter, a dropped sample): ``step(y, u, dt=h)`` predicts
+  over the interval h instead of the control period, bounded to :attr:`StateEstimator.
+  dt_band` (default [0.5, 2] control periods, the band of the stack's interval counters);
+  A and B come from a table of exact discretisations over that band (every 0.05 period),
+  interpolated linearly in h and θ2 (:func:`flex_estimator.kernels.estimator_step_dt`); the
+  gain stays the control period's (the error map (I − K C) A(h) is checked stable at
+  every table point). Measured (SNHC on estimates offline, the Quanser-like file, ±30 %
+  uniform period jitter): with the fixed period the link-rate estimate error grows from
+  0.2 % to 9 % of its RMS and q21's from 1.4 % to 3.1 %; with the measured interval they
+  stay at the no-jitter values (docs/SENSORS.md). An interval of exactly the control
+  period runs the one-period step (bit for bit what ``step(y, u)`` does).
+- Start (:meth:`StateEstimator.initial_state`): at rest at the posture the encoders read
+  (α from the motor encoders, θ from the link encoders or, without them, θ = α), q and
+  every rate 0; the first sample only corrects.
 
 Why this design (measured on recorded SNHC runs of the nominal plant and of perturbed
 plants of the study's Monte Carlo (draws 0 and 1 and a corner of its ranges), the
@@ -363,6 +377,9 @@ class StateEstimator:
         Passed to :func:`check_observability`.
     compiled : bool or None
         Step with the numba kernel (None: when numba is available; True: fail without).
+    dt_band : (float, float)
+        Intervals a step may predict over, in control periods (``step(..., dt=h)``; h is
+        clamped to it).
 
     Attributes
     ----------
@@ -378,11 +395,19 @@ class StateEstimator:
         The estimate [x; d_τ; d_f].
     loads : tuple of int
         Links whose first-mode load is a state.
+    dts : ndarray (n,)
+        Intervals of the discretisation table [s] (over ``dt_band``).
+    A_dt, B_dt : ndarray (n, g, nz, nz), (n, g, nz, 2)
+        Model and torque input at each interval and grid point (``A_dt[j]`` at ``dts[j]``).
     """
+
+    #: Spacing of the interval table [control periods].
+    DT_STEP = 0.05
 
     def __init__(self, model, sensors: SensorConfig, dt: float, noise: ProcessNoise | None = None,
                  n_grid: int = 13, *, allow_unobservable: bool = False, amplitude=None,
-                 threshold: float = DEFAULT_THRESHOLD, compiled: bool | None = None):
+                 threshold: float = DEFAULT_THRESHOLD, compiled: bool | None = None,
+                 dt_band=(0.5, 2.0)):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise EstimatorError(f"dt: expected a control period > 0 [s], got {dt!r}")
         if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
@@ -412,18 +437,67 @@ class StateEstimator:
         self.A, self.B, self.K, self.C = (np.ascontiguousarray(np.array(v)) for v in (A, B, K, C))
         self.D = np.ascontiguousarray(self.sensors.D)
         self.bias = np.ascontiguousarray(self.sensors.bias)
-        self._kernel = None
+        self._interval_table(dt_band)
+        self._kernel = self._kernel_dt = None
         if compiled is None or compiled:
             try:
-                from .kernels import AVAILABLE, estimator_step
+                from .kernels import AVAILABLE, estimator_step, estimator_step_dt
 
                 if not AVAILABLE:
                     raise ImportError("numba is not installed")
-                self._kernel = estimator_step
+                self._kernel, self._kernel_dt = estimator_step, estimator_step_dt
             except ImportError:
                 if compiled:
                     raise
         self.reset()
+
+    def _interval_table(self, band):
+        """A and B over the interval band (module docstring, "Measured intervals")."""
+        try:
+            lo, hi = (float(v) for v in band)
+        except (TypeError, ValueError):
+            lo = hi = math.nan
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 < lo <= 1.0 <= hi <= 10.0):
+            raise EstimatorError(f"dt_band: expected (lo, hi) control periods with "
+                                 f"0 < lo <= 1 <= hi <= 10, got {band!r}")
+        self.dt_band = (lo, hi)
+        n = max(2, int(round((hi - lo) / self.DT_STEP)) + 1)
+        self.dts = np.linspace(lo, hi, n) * self.dt
+        A = np.empty((n, len(self.grid), self.nz, self.nz))
+        B = np.empty((n, len(self.grid), self.nz, 2))
+        eye = np.eye(self.nz)
+        for j, h in enumerate(self.dts):
+            for i, t in enumerate(self.grid):
+                A[j, i], B[j, i], _ = estimator_model(self.model, float(t), float(h),
+                                                      self.loads)
+                Ca = np.hstack([self.C[i], np.zeros((self.ny, self.nz - self.nx))])
+                rho = float(np.abs(np.linalg.eigvals((eye - self.K[i] @ Ca) @ A[j, i])).max())
+                if not rho < 1.0:
+                    raise EstimatorError(
+                        f"dt_band: the filter is unstable over an interval of {h:.6g} s at "
+                        f"θ2 = {t:.3f} rad (spectral radius {rho:.6f}); narrow the band")
+        self.A_dt, self.B_dt = np.ascontiguousarray(A), np.ascontiguousarray(B)
+
+    def initial_state(self, y) -> np.ndarray:
+        """The state at rest at the posture the encoders of the sample ``y`` read: α from
+        the motor encoders, θ from the link encoders (without them θ = α: no joint
+        deflection at rest), q and every rate 0 (nx,)."""
+        y = np.asarray(y, float)
+        if y.shape != (self.ny,) or not np.all(np.isfinite(y)):
+            raise EstimatorError(f"y: expected {self.ny} finite readings "
+                                 f"({', '.join(self.sensors.names)}), got {y.tolist()!r}")
+        names = self.sensors.names
+        sl = self.model.slices
+        x = np.zeros(self.nx)
+        for i, joint in enumerate(("joint1", "joint2")):
+            motor, link = f"{joint}_motor_encoder", f"{joint}_link_encoder"
+            alpha = y[names.index(motor)] if motor in names else None
+            theta = y[names.index(link)] if link in names else alpha
+            if theta is None:  # no encoder on this joint: the posture is not read
+                continue
+            x[sl["theta"].start + i] = theta
+            x[sl["alpha"].start + i] = theta if alpha is None else alpha
+        return x
 
     def _design(self, theta2):
         nx, ny = self.nx, self.ny
@@ -482,15 +556,24 @@ class StateEstimator:
         i = min(max(int(np.searchsorted(g, t)) - 1, 0), len(g) - 2)
         return i, (t - g[i]) / (g[i + 1] - g[i])
 
-    def step(self, y, u) -> np.ndarray:
+    def step(self, y, u, dt: float | None = None) -> np.ndarray:
         """Update with the sample ``y`` (ny,) and the torque ``u`` [N m] (2,) held over the
-        period that ended at it; returns the state estimate (a copy).
+        interval that ended at it; returns the state estimate (a copy).
+
+        ``dt``: that interval [s] (None or exactly the control period: the one-period
+        step; else clamped to :attr:`dt_band` and predicted from the interval table).
 
         Raises
         ------
         EstimatorError
-            If ``y`` or ``u`` has the wrong shape or is not finite (nothing changes).
+            If ``y`` or ``u`` has the wrong shape or is not finite, or ``dt`` is not a
+            finite number > 0 (nothing changes).
         """
+        if dt is not None and dt != self.dt:
+            if isinstance(dt, bool) or not (isinstance(dt, (int, float))
+                                            and math.isfinite(dt) and dt > 0):
+                raise EstimatorError(f"dt: expected an interval > 0 [s], got {dt!r}")
+            return self._step_interval(y, u, float(dt))
         y = np.asarray(y, float)
         u = np.asarray(u, float)
         if y.shape != (self.ny,) or not np.all(np.isfinite(y)):
@@ -509,12 +592,48 @@ class StateEstimator:
         self._first = False
         return self.z[:self.nx].copy()
 
-    def reference_step(self, z, y, u, predict: bool = True) -> np.ndarray:
-        """The numpy step (the kernel's reference): the new z from z, y, u."""
+    def _step_interval(self, y, u, dt):
+        y = np.asarray(y, float)
+        u = np.asarray(u, float)
+        if y.shape != (self.ny,) or not np.all(np.isfinite(y)):
+            raise EstimatorError(f"y: expected {self.ny} finite readings "
+                                 f"({', '.join(self.sensors.names)}), got {y.tolist()!r}")
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            raise EstimatorError(f"u: expected 2 finite torques [N m], got {u.tolist()!r}")
+        predict = not self._first
+        h = min(max(dt, self.dts[0]), self.dts[-1])
+        if self._kernel_dt is not None:
+            out = np.empty(self.nz)
+            self._kernel_dt(self.grid, self.dts, self.A_dt, self.B_dt, self.K, self.C,
+                            self.D, self.bias, self.z, y, u, h, predict, out)
+            self.z = out
+        else:
+            self.z = self.reference_step(self.z, y, u, predict, dt=h)
+        self._first = False
+        return self.z[:self.nx].copy()
+
+    def _dt_weights(self, h):
+        """(j, wd): the interval-table cell and the weight of point j + 1 at ``h`` [s]."""
+        d = self.dts
+        h = min(max(float(h), d[0]), d[-1])
+        j = min(max(int(np.searchsorted(d, h)) - 1, 0), len(d) - 2)
+        return j, (h - d[j]) / (d[j + 1] - d[j])
+
+    def reference_step(self, z, y, u, predict: bool = True, dt: float | None = None
+                       ) -> np.ndarray:
+        """The numpy step (the kernels' reference): the new z from z, y, u (``dt``: over that
+        interval [s], from the interval table)."""
         i, w = self._weights(z[1])
         if predict:
-            A = (1.0 - w) * self.A[i] + w * self.A[i + 1]
-            B = (1.0 - w) * self.B[i] + w * self.B[i + 1]
+            if dt is None:
+                A = (1.0 - w) * self.A[i] + w * self.A[i + 1]
+                B = (1.0 - w) * self.B[i] + w * self.B[i + 1]
+            else:
+                j, wd = self._dt_weights(dt)
+                A = ((1.0 - wd) * ((1.0 - w) * self.A_dt[j, i] + w * self.A_dt[j, i + 1])
+                     + wd * ((1.0 - w) * self.A_dt[j + 1, i] + w * self.A_dt[j + 1, i + 1]))
+                B = ((1.0 - wd) * ((1.0 - w) * self.B_dt[j, i] + w * self.B_dt[j, i + 1])
+                     + wd * ((1.0 - w) * self.B_dt[j + 1, i] + w * self.B_dt[j + 1, i + 1]))
             z = A @ z + B @ u
         C = (1.0 - w) * self.C[i] + w * self.C[i + 1]
         K = (1.0 - w) * self.K[i] + w * self.K[i + 1]

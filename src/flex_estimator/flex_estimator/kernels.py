@@ -20,7 +20,7 @@ try:
 except ImportError:  # numba missing: the estimator uses the numpy reference
     njit = None
 
-__all__ = ["AVAILABLE", "estimator_step"]
+__all__ = ["AVAILABLE", "estimator_step", "estimator_step_dt"]
 
 
 def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
@@ -93,13 +93,73 @@ def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
     return ok
 
 
+def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, predict, out):
+    """One estimator update over the interval ``h`` into ``out``; returns True when finite.
+
+    As :func:`_estimator_step`, but A and B come from the interval table: ``A`` (n, g, nz,
+    nz) and ``B`` (n, g, nz, 2) at the intervals ``dts`` (n,) [s], increasing, interpolated
+    linearly in h (clamped to [dts[0], dts[-1]]) and in θ2 (bilinear); ``K`` and ``C`` are
+    the one-period schedule's (g, ...).
+    """
+    g_n = grid.shape[0]
+    n_d = dts.shape[0]
+    nz = z.shape[0]
+    ny = y.shape[0]
+    nx = C.shape[2]
+    t = abs((z[1] + math.pi) % (2.0 * math.pi) - math.pi)
+    t = min(max(t, grid[0]), grid[g_n - 1])
+    i = 0
+    while i < g_n - 2 and grid[i + 1] < t:
+        i += 1
+    w = (t - grid[i]) / (grid[i + 1] - grid[i])
+    v = 1.0 - w
+    hh = min(max(h, dts[0]), dts[n_d - 1])
+    j = 0
+    while j < n_d - 2 and dts[j + 1] < hh:
+        j += 1
+    wd = (hh - dts[j]) / (dts[j + 1] - dts[j])
+    vd = 1.0 - wd
+    if predict:
+        for r in range(nz):
+            s = 0.0
+            for c in range(nz):
+                a = (vd * (v * A[j, i, r, c] + w * A[j, i + 1, r, c])
+                     + wd * (v * A[j + 1, i, r, c] + w * A[j + 1, i + 1, r, c]))
+                s += a * z[c]
+            for c in range(2):
+                b = (vd * (v * B[j, i, r, c] + w * B[j, i + 1, r, c])
+                     + wd * (v * B[j + 1, i, r, c] + w * B[j + 1, i + 1, r, c]))
+                s += b * u[c]
+            out[r] = s
+    else:
+        for r in range(nz):
+            out[r] = z[r]
+    res = y.copy()
+    for r in range(ny):
+        s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]
+        for c in range(nx):
+            s -= (v * C[i, r, c] + w * C[i + 1, r, c]) * out[c]
+        res[r] = s
+    ok = True
+    for r in range(nz):
+        s = out[r]
+        for c in range(ny):
+            s += (v * K[i, r, c] + w * K[i + 1, r, c]) * res[c]
+        out[r] = s
+        ok = ok and math.isfinite(s)
+    return ok
+
+
 if njit is not None:
     _compiled = njit(cache=True, nogil=True, error_model="numpy")(_estimator_step)
+    _compiled_dt = njit(cache=True, nogil=True, error_model="numpy")(_estimator_step_dt)
 else:  # pragma: no cover - numba is a pinned dependency
-    _compiled = None
+    _compiled = _compiled_dt = None
 
 AVAILABLE = _compiled is not None
 
 #: The compiled kernel (a numba dispatcher), callable from other compiled code with the
 #: arguments of :func:`_estimator_step`.
 estimator_step = _compiled if _compiled is not None else _estimator_step
+#: The compiled interval-table kernel (arguments of :func:`_estimator_step_dt`).
+estimator_step_dt = _compiled_dt if _compiled_dt is not None else _estimator_step_dt

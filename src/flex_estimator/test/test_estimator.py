@@ -242,3 +242,121 @@ def test_a_weak_gauge_is_refused():
     with pytest.raises(UnobservableError, match=r"link 1's quasi-static deflection \(its "
                                                 r"signal is 0\.\d+ σ"):
         StateEstimator(ArmModel(), cfg, DT)
+
+
+# ------------------------------------------------------------------------------ intervals
+def simulate_jitter(sensor_file, jitter, measured, duration=3.0, seed=3):
+    """The plant under :func:`pulses`, stepped over jittered intervals h_k = DT (1 + U(-j,
+    j)) (a driver's timer); the estimator predicts over the measured interval
+    (``measured``) or always over one period. Returns true and estimated states."""
+    model = ArmModel()
+    sim = Simulator(model)
+    sim.reset()
+    cfg = load_sensors(sensor_file)
+    sensors = SensorModel(model, cfg)
+    rng, jr = sensors.rng(), np.random.default_rng(seed)
+    est = StateEstimator(model, cfg, DT)
+    X, E = [], []
+    u, h, t = np.zeros(2), None, 0.0
+    while t < duration:
+        y = sensors.measure(sim.x, u, rng)
+        E.append(est.step(y, u, dt=h if measured else None))
+        X.append(sim.x.copy())
+        u = pulses(t)
+        h = DT * (1.0 + jr.uniform(-jitter, jitter))
+        sim.step(u, h)
+        t += h
+    return np.array(X), np.array(E), model
+
+
+def test_the_measured_interval_keeps_the_estimate_under_jitter():
+    """±30 % period jitter: predicting over one period puts the timing error into the
+    rates (the link rates several times worse than without jitter); over the measured
+    interval the estimate is as good as without jitter (within 20 %)."""
+    X0, E0, model = simulate_jitter(QUANSER, 0.0, False)
+    Xf, Ef, _ = simulate_jitter(QUANSER, 0.3, False)
+    Xm, Em, _ = simulate_jitter(QUANSER, 0.3, True)
+    td, q = model.slices["theta_dot"], model.slices["q"]
+
+    def err(X, E, s):
+        return rms(E[:, s] - X[:, s]) / rms(X[:, s])
+
+    base, fixed, measured = err(X0, E0, td), err(Xf, Ef, td), err(Xm, Em, td)
+    assert np.all(fixed > 3 * base), (fixed, base)
+    assert np.all(measured < 1.2 * base), (measured, base)
+    first = [0, model.m]
+    assert np.all(err(Xm, Em, q)[first] < 1.2 * err(X0, E0, q)[first] + 1e-3)
+
+
+def test_an_interval_of_one_period_is_the_one_period_step():
+    model = ArmModel()
+    cfg = load_sensors(BOTH)
+    a, b = StateEstimator(model, cfg, DT), StateEstimator(model, cfg, DT)
+    sensors = SensorModel(model, cfg)
+    rng = sensors.rng()
+    x = np.zeros(model.nx)
+    x[model.slices["theta_dot"]] = [0.3, -0.1]
+    for k in range(20):
+        y = sensors.measure(x, np.array([0.1, 0.0]), rng)
+        assert np.array_equal(a.step(y, [0.1, 0.0]), b.step(y, [0.1, 0.0], dt=DT))
+    # ... and the interval table at one period holds the one-period model
+    j = int(np.argmin(np.abs(a.dts - DT)))
+    assert abs(a.dts[j] - DT) < 1e-15
+    np.testing.assert_allclose(a.A_dt[j], a.A, rtol=0, atol=1e-12)
+
+
+def test_intervals_are_bounded_to_the_band():
+    """An interval beyond the band predicts as the band's edge (clamped), not further."""
+    model = ArmModel()
+    cfg = load_sensors(QUANSER)
+    a, b = StateEstimator(model, cfg, DT), StateEstimator(model, cfg, DT)
+    y = SensorModel(model, cfg).ideal(np.zeros(model.nx), np.zeros(2))
+    for est in (a, b):
+        est.step(y, [0.0, 0.0])
+    assert np.array_equal(a.step(y, [0.2, 0.1], dt=10 * DT), b.step(y, [0.2, 0.1], dt=2 * DT))
+    with pytest.raises(EstimatorError, match=r"dt: expected an interval > 0"):
+        a.step(y, [0.0, 0.0], dt=-1e-3)
+    with pytest.raises(EstimatorError, match=r"dt_band: expected \(lo, hi\)"):
+        StateEstimator(model, cfg, DT, dt_band=(1.5, 2.0))
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+def test_interval_kernel_equals_the_numpy_reference():
+    X, _, model = simulate_jitter(BOTH, 0.3, True, duration=0.5)
+    cfg = load_sensors(BOTH)
+    compiled = StateEstimator(model, cfg, DT, compiled=True)
+    reference = StateEstimator(model, cfg, DT, compiled=False)
+    sensors = SensorModel(model, cfg)
+    rng, jr = sensors.rng(), np.random.default_rng(5)
+    worst = 0.0
+    for x in X:
+        y = sensors.measure(x, np.array([0.05, -0.02]), rng)
+        h = DT * (1.0 + jr.uniform(-0.6, 1.2))  # inside and beyond the band
+        compiled.step(y, [0.05, -0.02], dt=h)
+        reference.step(y, [0.05, -0.02], dt=h)
+        worst = max(worst, float(np.abs(compiled.z - reference.z).max()
+                                 / max(np.abs(reference.z).max(), 1e-12)))
+    assert worst < 1e-10, worst
+
+
+# ------------------------------------------------------------------------------ start
+@pytest.mark.parametrize("path", [QUANSER, BOTH])
+def test_the_start_is_the_posture_the_encoders_read(path):
+    """At rest at θ = [0.3, −0.2] rad: the first estimate is there (within the encoders'
+    step), q and the rates zero; without link encoders θ = α."""
+    model = ArmModel()
+    cfg = load_sensors(path)
+    sensors = SensorModel(model, cfg)
+    x = np.zeros(model.nx)
+    sl = model.slices
+    x[sl["theta"]] = x[sl["alpha"]] = [0.3, -0.2]
+    y = sensors.measure(x, np.zeros(2), sensors.rng())
+    est = StateEstimator(model, cfg, DT)
+    x0 = est.initial_state(y)
+    step = 2 * np.pi / 4096  # the coarsest encoder (the link side of the both-sides file)
+    np.testing.assert_allclose(x0[sl["theta"]], [0.3, -0.2], atol=step)
+    np.testing.assert_allclose(x0[sl["alpha"]], [0.3, -0.2], atol=2 * np.pi / 4096 / 50)
+    assert not x0[sl["q"]].any() and not x0[model.nx // 2:].any()
+    est.reset(x0)
+    first = est.step(y, np.zeros(2))
+    np.testing.assert_allclose(first[sl["theta"]], [0.3, -0.2], atol=step)
