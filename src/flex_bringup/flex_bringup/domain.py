@@ -41,13 +41,13 @@ import sys
 import tempfile
 from pathlib import Path
 
-from flex_msgs_util.names import NODES, RECORDER
+from flex_msgs_util.names import ESTIMATOR, NODES, RECORDER
 
 __all__ = ["PROBE_WAIT_S", "STACK_NODE_NAMES", "choose_domain", "domain_pool", "held_domains",
            "held_lock_fd", "hold_domain", "lock_path", "nodes_on_domain", "probe_wait",
            "release_domain"]
 
-STACK_NODE_NAMES = (*NODES, RECORDER)
+STACK_NODE_NAMES = (*NODES, ESTIMATOR, RECORDER)
 #: Default discovery time of a probe [s]: a running participant announces itself every 3 s
 #: (one answering a new participant at once was seen within 0.4-1.3 s on a loaded machine).
 PROBE_WAIT_S = 3.5

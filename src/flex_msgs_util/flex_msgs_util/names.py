@@ -16,13 +16,16 @@ __all__ = [
     "FAST_CONTROLLERS",
     "FEEDBACK",
     "DEFAULT_GAINS",
+    "ESTIMATOR",
     "GAIN_SETS",
     "JOINTS",
     "MODES",
     "NODES",
     "PRODUCERS",
     "RECORDER",
+    "SENSORS_TOPIC",
     "SLOW_CONTROLLERS",
+    "STATE_ESTIMATE_TOPIC",
     "TOPICS",
     "modal_joint_names",
     "rotor_joint_names",
@@ -58,13 +61,33 @@ EXECUTORS = ("single", "events")
 NODES = ("plant", "trajectory", "slow_controller", "fast_controller", "torque_summer")
 #: The recorder node's name.
 RECORDER = "recorder"
+#: The state estimator node (runs only on estimates: ``flexarm run --sensors FILE``; it is
+#: not one of :data:`NODES`, which every run has).
+ESTIMATOR = "state_estimator"
+#: What a real arm measures (the plant with a sensor file, or an arm's driver).
+SENSORS_TOPIC = "sensors"
+#: The estimated state, in the layout of ``joint_states`` (the controllers read it under
+#: that name: ``joint_states:=state_estimate``).
+STATE_ESTIMATE_TOPIC = "state_estimate"
 CLOCK_TOPIC = "/clock"
 
 #: Topic -> (message type, publishing node, subscribing nodes, what it carries).
 TOPICS = {
     "joint_states": ("sensor_msgs/msg/JointState", "plant",
                      ("trajectory", "slow_controller", "fast_controller"),
-                     "plant state: θ, α, q and their rates; efforts k_s δ, motor torque"),
+                     "plant state: θ, α, q and their rates; efforts k_s δ, motor torque "
+                     "(on estimates: the true state, recorded for evaluation, read by no "
+                     "controller)"),
+    "sensors": ("sensor_msgs/msg/JointState", "plant (with sensors_file) or a driver",
+                ("state_estimator",),
+                "what a real arm measures, one name per channel (joint<i>_motor_encoder, "
+                "joint<i>_link_encoder [rad], link<i>_strain, link<i>_tip_accel) in "
+                "position; the applied motor torque [N m] in the effort of "
+                "joint<i>_motor_encoder (docs/SENSORS.md)"),
+    "state_estimate": ("sensor_msgs/msg/JointState", "state_estimator",
+                       ("trajectory, slow_controller, fast_controller (as joint_states)",),
+                       "the estimated state in the layout of joint_states, stamped like the "
+                       "sensor sample"),
     "reference": ("trajectory_msgs/msg/JointTrajectory", "trajectory", ("slow_controller",),
                   "θd, θ̇d, θ̈d at the stamp of the state it answers"),
     "slow_torque": ("sensor_msgs/msg/JointState", "slow_controller",
@@ -96,6 +119,7 @@ TOPICS = {
 PRODUCERS = {topic: spec[1] for topic, spec in TOPICS.items()
              if topic in ("joint_states", "reference", "slow_torque", "fast_torque",
                           "torque_cmd")}
+PRODUCERS["sensors"] = "plant"
 
 
 def rotor_joint_names() -> list[str]:

@@ -22,6 +22,15 @@ are the typed equivalents (tools, bags, tests).
 
 no efforts. What a plot shows directly (``joint_states`` has only k_s δ, and no tip
 deflection at all).
+
+``sensors`` (sensor_msgs/JointState, stamped like the state it measures; with the plant's
+``sensors_file``, or from a real arm's driver; :class:`SensorPacker`,
+:func:`sensor_reader`, docs/SENSORS.md): one name per channel of
+:class:`flex_plant_sim.sensors.SensorModel` (``joint<i>_motor_encoder``,
+``joint<i>_link_encoder`` [rad], ``link<i>_strain`` [gain · strain], ``link<i>_tip_accel``
+[gain · m/s²]), the reading in ``position``; ``effort`` of ``joint<i>_motor_encoder`` = the
+motor torque applied over the period that ended at this sample [N m] (as the rotors'
+effort in ``joint_states``), 0 for the other channels; no velocities.
 """
 
 from __future__ import annotations
@@ -45,11 +54,14 @@ from .params import ArmParams, load_params
 from .types import ArmState, state_slices
 
 __all__ = ["ARM_PARAMS", "DEFLECTION_NAMES", "DeflectionPacker", "PLANT_PARAMS",
-           "StatePacker", "arm_state_from_msg", "load_arm", "point_stamped", "state_reader",
+           "SensorPacker", "StatePacker", "TORQUE_CHANNELS", "arm_state_from_msg", "load_arm",
+           "load_sensor_file", "point_stamped", "sensor_reader", "state_reader",
            "state_vector_from_msg"]
 
 #: Joint names of the ``deflection`` message, in order.
 DEFLECTION_NAMES = (*JOINTS, "link1_tip", "link2_tip")
+#: The ``sensors`` channels whose effort carries the applied motor torque, per joint.
+TORQUE_CHANNELS = tuple(f"{j}_motor_encoder" for j in JOINTS)
 
 #: The parameters of every node that uses the arm model.
 ARM_PARAMS = (
@@ -109,6 +121,12 @@ PLANT_PARAMS = (
               "deformed arm for RViz/Foxglove)", unit="s", lo=1e-3, hi=10.0, read_only=True),
     ParamSpec("summary_file", "", "write the run's statistics here as JSON when it ends "
               "('' = no file)", read_only=True),
+    ParamSpec("sensors_file", "", "sensor YAML (flex_plant_sim/config/sensors_*.yaml): "
+              "also publish what a real arm measures on `sensors`, seeded noise from the "
+              "file ('' = no sensors topic; docs/SENSORS.md)", read_only=True),
+    ParamSpec("min_sensor_subscribers", 1, "sensors subscribers (recorder not counted) to "
+              "wait for before state 0, with sensors_file (the state estimator)", lo=0,
+              hi=1000),
     ParamSpec("publish_rate", 0.0, "chained deployment: rate of the control topics on DDS "
               "(0 = every period in lockstep; in realtime every period up to 1 kHz when the "
               "loop runs under SCHED_FIFO, else 100 Hz; the bag gets every period at any "
@@ -227,6 +245,73 @@ class DeflectionPacker:
             self._layout = JointStateLayout(DEFLECTION_NAMES, ("position", "velocity"))
         pos, vel = self.values(x)
         return self._layout.encode(stamp_ns, pos, vel)
+
+
+def load_sensor_file(path, dt: float | None = None):
+    """The :class:`flex_plant_sim.sensors.SensorConfig` of a sensor file for the stack.
+
+    Besides :func:`flex_plant_sim.sensors.load_sensors`' checks: the motor encoders must be
+    on (the ``sensors`` topic carries the applied torque in their effort) and, with ``dt``
+    [s], the file's ``sample_rate`` must match the control period.
+
+    Raises
+    ------
+    flex_plant_sim.sensors.SensorError
+        One line naming the file and the field.
+    """
+    from .sensors import SensorError, load_sensors
+
+    cfg = load_sensors(path)
+    if not cfg.motor_encoders.enabled:
+        raise SensorError(f"{cfg.source}: motor_encoders.enabled: expected true (the sensors "
+                          f"topic carries the applied torque in the effort of "
+                          f"{', '.join(TORQUE_CHANNELS)}), got false")
+    if dt is not None:
+        cfg.check_period(float(dt))
+    return cfg
+
+
+class SensorPacker:
+    """Packs sensor samples into ``sensors`` messages (module docstring), serialized.
+
+    Parameters
+    ----------
+    names : sequence of str
+        Channel names (:attr:`flex_plant_sim.sensors.SensorModel.names`), in wire order;
+        must include :data:`TORQUE_CHANNELS`.
+    """
+
+    def __init__(self, names):
+        self.names = tuple(names)
+        missing = [c for c in TORQUE_CHANNELS if c not in self.names]
+        if missing:
+            raise ValueError(f"sensor channels {list(self.names)}: expected "
+                             f"{', '.join(missing)} (the applied torque rides on them)")
+        self.layout = JointStateLayout(self.names, ("position", "effort"))
+        self._torque = np.array([self.names.index(c) for c in TORQUE_CHANNELS])
+        self._effort = np.zeros(len(self.names))
+
+    def encode(self, y, u_applied, stamp_ns: int) -> bytes:
+        """The serialized ``sensors`` message of the readings ``y`` [output units] with the
+        applied torque ``u_applied`` [N m]."""
+        effort = self._effort
+        effort[self._torque] = u_applied
+        return self.layout.encode(stamp_ns, y, effort)
+
+    def pack(self, y, u_applied, stamp_ns: int):
+        """The typed ``sensors`` message (what :meth:`encode` gives)."""
+        effort = np.zeros(len(self.names))
+        effort[self._torque] = np.asarray(u_applied, float)
+        return pack_joint_state(self.names, np.asarray(y, float), effort=effort,
+                                stamp_ns=stamp_ns)
+
+
+def sensor_reader(names) -> JointStateReader:
+    """A reader of serialized ``sensors``: ``read(data)`` -> ``(stamp_ns, v)`` with
+    ``v[:ny]`` the readings of ``names`` (in that order, by name: any order on the wire,
+    extra channels allowed) and ``v[ny:]`` the applied torque [N m] of joint1, joint2 (the
+    effort of :data:`TORQUE_CHANNELS`). One per subscription."""
+    return JointStateReader([("position", list(names)), ("effort", list(TORQUE_CHANNELS))])
 
 
 def state_reader(modes: int) -> JointStateReader:

@@ -10,6 +10,19 @@ the monitoring topics ``tip`` and ``link1_tip`` (geometry_msgs/PointStamped, fra
 link tips [m], and their rates; :class:`flex_plant_sim.interface.DeflectionPacker`) and
 ``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
 
+Sensors (``sensors_file``, a sensor YAML: :mod:`flex_plant_sim.sensors`): the plant also
+publishes what a real arm measures on ``sensors`` (:class:`flex_plant_sim.interface.
+SensorPacker`: one name per channel, the reading in ``position``, the applied torque in the
+effort of ``joint<i>_motor_encoder``), stamped like the state, serialized like the control
+topics. The readings come from the plant's own arm (its mode shapes) with the file's seeded
+noise: one draw of every channel per new state, in order (a resent or repeated state
+carries the same readings), so a run is reproducible and a sample k is
+``SensorModel(plant_model, cfg).measure(x_k, u_k, rng)`` of the k-th draw. ``joint_states``
+stays the true state (recorded for evaluation); the handshake then waits for
+``min_sensor_subscribers`` on ``sensors`` (the state estimator) and, with
+``wait_for_graph``, for ``state_estimate`` and its three readers. A bad sensor file stops
+start-up with one line naming the field (exit 2).
+
 Timing: state k is stamped ``k * control_period`` (sim time) in both modes. Lockstep: the
 plant steps when the command stamped like its last state arrives. Realtime: a steady timer
 steps it once per period with the newest command held. ``/clock`` is published every
@@ -41,7 +54,7 @@ from sensor_msgs.msg import JointState
 from visualization_msgs.msg import MarkerArray
 
 from flex_msgs_util.msgs import ns_to_stamp
-from flex_msgs_util.names import NODES
+from flex_msgs_util.names import ESTIMATOR, NODES, SENSORS_TOPIC, STATE_ESTIMATE_TOPIC
 from flex_msgs_util.node import (
     EXIT,
     FlexNode,
@@ -53,7 +66,14 @@ from flex_msgs_util.qos import CLOCK_QOS, MONITOR_QOS, control_qos
 from flex_msgs_util.wire import PointStampedLayout, clock_bytes, torque_reader
 
 from .envelope import Envelope
-from .interface import PLANT_PARAMS, DeflectionPacker, StatePacker, load_arm
+from .interface import (
+    PLANT_PARAMS,
+    DeflectionPacker,
+    SensorPacker,
+    StatePacker,
+    load_arm,
+    load_sensor_file,
+)
 from .loop import LoopConfig, PlantLoop
 from .markers import arm_marker_array
 from .model import ArmModel
@@ -103,6 +123,7 @@ class PlantNode(FlexNode):
             drop_rate=self.p("drop_rate"), repeat_rate=self.p("repeat_rate"),
             seed=self.p("driver_seed")), self)
         self.packer = StatePacker(params.modes, params.k_s)
+        self._setup_sensors()
         self.deflection_packer = DeflectionPacker(params.modes, self.sim.tip_deflections)
         self._point = PointStampedLayout("base")
         self._clock_every = max(1, int(round(self.p("clock_period") / self.control_period)))
@@ -116,7 +137,8 @@ class PlantNode(FlexNode):
         self.marker_pub = self.create_publisher(MarkerArray, "arm_markers", MONITOR_QOS)
         self._marker_every = max(1, int(round(self.p("marker_period") / self.control_period)))
         self.outbox = collections.deque()  # chained: states the publisher side sends
-        self.peers = PeerWatch(NODES, self.get_name())
+        peers = (*NODES, ESTIMATOR) if self.sensors is not None else NODES
+        self.peers = PeerWatch(peers, self.get_name())
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
         if not self.chained:
             self._cmd_reader = torque_reader()
@@ -125,9 +147,33 @@ class PlantNode(FlexNode):
             self._supervisor = self.create_timer(0.05, self._supervise, clock=self.steady)
             self._ticker = None
         backend = getattr(self.sim, "backend", "numpy")
+        sensed = ("" if self.sensors is None else
+                  f", sensors {', '.join(self.sensors.names)} (seed {self.sensors.config.seed})")
         self.get_logger().info(
             f"ready: {self.mode}, period {self.control_period:g} s, {params.modes} "
-            f"modes/link, {self.sim.substeps} substeps ({backend}), duration {d:g} s")
+            f"modes/link, {self.sim.substeps} substeps ({backend}), duration {d:g} s{sensed}")
+
+    def _setup_sensors(self):
+        """The ``sensors`` topic of ``sensors_file`` (None: no sensors)."""
+        self.sensors = self.sensor_packer = self.sensors_pub = None
+        self._sensor_bytes = None  # the newest sample, serialized (resends repeat it)
+        path = self.p("sensors_file")
+        if not path:
+            return
+        from .sensors import SensorModel
+
+        cfg = load_sensor_file(path, self.control_period)  # SensorError: one line, exit 2
+        self.sensors = SensorModel(self.model, cfg)  # on the plant's own arm
+        self.sensor_rng = self.sensors.rng()
+        self.sensor_packer = SensorPacker(self.sensors.names)
+        self.sensors_pub = self.create_publisher(JointState, SENSORS_TOPIC, control_qos())
+        x, u = self.sim.x.copy(), np.zeros(2)
+        self.sensors.measure(x, u, np.random.default_rng(0))  # loads the numba kernel now
+
+    def sense(self, x, u_applied) -> np.ndarray:
+        """One new sensor sample of state ``x`` with the applied torque [N m] (draws the
+        next noise of the file's seeded stream)."""
+        return self.sensors.measure(x, u_applied, self.sensor_rng)
 
     # ------------------------------------------------------------------ ROS -> loop
     def now_ns(self) -> int:
@@ -175,31 +221,56 @@ class PlantNode(FlexNode):
             return graph_missing(self, [(t, 0, 0) for t in STACK_TOPICS], rec) if rec else []
         need = self.p("min_state_subscribers")
         needs = [("joint_states", 1, need), ("torque_cmd", 1, 1)]
+        sensed = self.sensors is not None
+        if sensed:  # the estimator reads the sensors; the controllers its estimate
+            needs.append((SENSORS_TOPIC, 1, self.p("min_sensor_subscribers")))
         if self.p("wait_for_graph"):
             needs += [("reference", 1, 1), ("slow_torque", 1, 2), ("fast_torque", 1, 1)]
+            if sensed:
+                needs.append((STATE_ESTIMATE_TOPIC, 1, 3))
         if rec:  # the run's outcome travels in the plant's last diagnostics: record them
             needs.append(("diagnostics", 1, 0))
         out = graph_missing(self, needs, rec)
-        want = need + (1 if rec else 0)  # DDS matches seen from the plant's own endpoints
-        if self.state_pub.get_subscription_count() < want:
-            out.append(f"joint_states matches {self.state_pub.get_subscription_count()}/{want}")
+        extra = 1 if rec else 0  # DDS matches seen from the plant's own endpoints
+        pubs = [("joint_states", self.state_pub, need + extra)]
+        if sensed:
+            pubs.append((SENSORS_TOPIC, self.sensors_pub,
+                         self.p("min_sensor_subscribers") + extra))
+        for topic, pub, want in pubs:
+            if pub.get_subscription_count() < want:
+                out.append(f"{topic} matches {pub.get_subscription_count()}/{want}")
         if self.cmd_sub.get_publisher_count() < 1:
             out.append("a matched torque_cmd publisher")
         return out
 
     # ------------------------------------------------------------------ loop -> ROS (sink)
     def publish_state(self, k, stamp_ns, x, u_applied, resend):
+        y = None
+        if self.sensors is not None and not resend:
+            y = self.sense(x, u_applied)
         if self.keep_history and not resend:
-            self.history.append({"stamp": stamp_ns, "x": x.copy(), "u_applied": u_applied.copy()})
+            row = {"stamp": stamp_ns, "x": x.copy(), "u_applied": u_applied.copy()}
+            if y is not None:
+                row["y"] = y.copy()
+            self.history.append(row)
         self.last_stamp_ns = stamp_ns
         if self.chained:  # the publisher side packs and sends it, off the loop
-            self.outbox.append((k, stamp_ns, x.copy(), u_applied.copy(), resend))
+            state = (k, stamp_ns, x.copy(), u_applied.copy(), resend)
+            self.outbox.append(state if self.sensors is None else (*state, y))
         else:
-            self.emit_state(k, stamp_ns, x, u_applied, resend)
+            self.emit_state(k, stamp_ns, x, u_applied, resend, y)
 
-    def emit_state(self, k, stamp_ns, x, u_applied, resend=False):
-        """Pack and publish state k: joint_states (serialized), and /clock, the tips and the
-        deflections when due (the chained deployment's publisher side calls this too)."""
+    def emit_state(self, k, stamp_ns, x, u_applied, resend=False, y=None):
+        """Pack and publish state k: with sensors, ``sensors`` first (the readings ``y`` of
+        this state: None draws a new sample, a resend repeats the newest), then
+        joint_states (serialized), and /clock, the tips and the deflections when due (the
+        chained deployment's publisher side calls this too)."""
+        if self.sensors is not None:
+            if not resend or self._sensor_bytes is None:
+                if y is None:
+                    y = self.sense(x, u_applied)
+                self._sensor_bytes = self.sensor_packer.encode(y, u_applied, stamp_ns)
+            self.sensors_pub.publish(self._sensor_bytes)
         self.state_pub.publish(self.packer.encode(x, u_applied, stamp_ns))
         if resend:
             return

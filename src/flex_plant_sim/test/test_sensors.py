@@ -6,7 +6,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flex_plant_sim.sensors import kernels as sensor_kernels
 from flex_plant_sim.model import ArmModel
 from flex_plant_sim.modes import clamped_mass_modes
 from flex_plant_sim.params import ArmParams
@@ -17,6 +16,7 @@ from flex_plant_sim.sensors import (
     sensors_from_dict,
     tip_normal_accelerations,
 )
+from flex_plant_sim.sensors import kernels as sensor_kernels
 from flex_plant_sim.sim import Simulator
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
