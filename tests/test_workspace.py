@@ -21,7 +21,7 @@ ENTRY_POINTS = {
     "flex_trajectory": {"trajectory": "flex_trajectory.node:main"},
     "flex_slow_nn": {"slow_controller": "flex_slow_nn.node:main"},
     "flex_fast_hinf": {"fast_controller": "flex_fast_hinf.node:main"},
-    "flex_estimator": {},
+    "flex_estimator": {"state_estimator": "flex_estimator.node:main"},
     "flex_msgs_util": {
         "torque_summer": "flex_msgs_util.summer_node:main",
         "recorder": "flex_msgs_util.recorder_node:main",

@@ -12,6 +12,7 @@
   <exec_depend>flex_trajectory</exec_depend>
   <exec_depend>flex_slow_nn</exec_depend>
   <exec_depend>flex_fast_hinf</exec_depend>
+  <exec_depend>flex_estimator</exec_depend>
   <exec_depend>flex_chain</exec_depend>
   <exec_depend>flex_analysis</exec_depend>
   <exec_depend>flex_foxglove</exec_depend>

@@ -7,11 +7,13 @@
   <maintainer email="flexarm@example.com">flexarm maintainers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- rclpy and sensor_msgs: the estimator node (the sensor topic in, joint_states out)
-       that comes with the wiring of issue 22; the core imports neither. -->
+  <!-- rclpy, sensor_msgs, diagnostic_msgs, flex_msgs_util: the estimator node (sensors in,
+       state_estimate out); the core imports none of them. -->
+  <exec_depend>flex_msgs_util</exec_depend>
   <exec_depend>flex_plant_sim</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <test_depend>python3-pytest</test_depend>

@@ -26,5 +26,9 @@ setup(
     maintainer_email='flexarm@example.com',
     description='State estimator of the flexible arm from its sensors.',
     license='Apache-2.0',
-    entry_points={'console_scripts': []},
+    entry_points={
+        'console_scripts': [
+            'state_estimator = flex_estimator.node:main',
+        ],
+    },
 )
