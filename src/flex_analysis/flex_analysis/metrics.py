@@ -29,6 +29,7 @@ __all__ = [
     "T_D",
     "UNITS",
     "envelope_decay",
+    "estimate_metrics",
     "manifold_series",
     "metrics",
 ]
@@ -120,6 +121,64 @@ def _rms(t, y) -> float:
 def _peak(y) -> float:
     y = np.asarray(y, float)
     return float(np.nanmax(np.abs(y))) if y.size else math.nan
+
+
+def estimate_metrics(samples) -> dict:
+    """How well the state estimate ``x_hat`` followed the true state ``x`` (runs on
+    estimates; {} when no row has both).
+
+    RMS over the rows that have both (plain means over samples, one per control period):
+
+    * ``q_rms_error_ratio``: ‖q̂ − q‖ over ‖q‖, every modal coordinate together
+      (sqrt(Σ (q̂ − q)²) / sqrt(Σ q²)); ``q_dot_rms_error_ratio`` the same for q̇; per
+      coordinate in ``q_rms_error_ratio_per_mode`` / ``q_dot_..._per_mode``
+      (``link<i>_mode<j>``: RMS(q̂_ij − q_ij) / RMS(q_ij)).
+    * ``theta_rms_error_rad``, ``alpha_rms_error_rad`` [rad] and
+      ``theta_dot_rms_error_rad_per_s`` [rad/s], per joint, and
+      ``theta_dot_rms_error_ratio`` (over RMS θ̇).
+    """
+    x_hat = samples.get("x_hat") if hasattr(samples, "get") else None
+    if x_hat is None:
+        return {}
+    x = np.asarray(samples["x"], float)
+    x_hat = np.asarray(x_hat, float)
+    if x_hat.shape != x.shape or (hasattr(samples, "meta")
+                                  and samples.meta.get("x_is_estimate")):
+        return {}
+    ok = np.isfinite(x_hat).all(1) & np.isfinite(x).all(1)
+    if not ok.any():
+        return {}
+    x, x_hat = x[ok], x_hat[ok]
+    m = (x.shape[1] - 8) // 4
+    sl = {"theta": slice(0, 2), "q": slice(2, 2 + 2 * m), "alpha": slice(2 + 2 * m, 4 + 2 * m)}
+    half = 4 + 2 * m
+    sl.update({f"{k}_dot": slice(v.start + half, v.stop + half) for k, v in list(sl.items())})
+    err = x_hat - x
+
+    def rms(a):
+        return np.sqrt(np.mean(a**2, axis=0))
+
+    def ratio(key):
+        e, v = err[:, sl[key]], x[:, sl[key]]
+        total = float(np.sqrt((e**2).sum() / max((v**2).sum(), 1e-300)))
+        per = rms(e) / np.maximum(rms(v), 1e-300)
+        return total, per
+
+    names = [f"link{i}_mode{j}" for i in (1, 2) for j in range(1, m + 1)]
+    q_total, q_per = ratio("q")
+    qd_total, qd_per = ratio("q_dot")
+    _, thd_per = ratio("theta_dot")
+    return {
+        "rows": int(ok.sum()),
+        "q_rms_error_ratio": q_total,
+        "q_dot_rms_error_ratio": qd_total,
+        "q_rms_error_ratio_per_mode": dict(zip(names, q_per.tolist(), strict=True)),
+        "q_dot_rms_error_ratio_per_mode": dict(zip(names, qd_per.tolist(), strict=True)),
+        "theta_rms_error_rad": rms(err[:, sl["theta"]]).tolist(),
+        "alpha_rms_error_rad": rms(err[:, sl["alpha"]]).tolist(),
+        "theta_dot_rms_error_rad_per_s": rms(err[:, sl["theta_dot"]]).tolist(),
+        "theta_dot_rms_error_ratio": thd_per.tolist(),
+    }
 
 
 def _settle_time(t, e, frac=0.01, hold=0.5) -> float:

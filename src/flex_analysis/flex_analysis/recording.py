@@ -23,6 +23,12 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     ``energy`` are computed from ``x`` with the arm model of ``params`` (default Table I).
     The outcome and cause come from the plant's last diagnostics (an external arm's run:
     the lifecycle manager's).
+
+    On estimates (``/state_estimate`` recorded): ``x_hat`` holds the estimate stamped like
+    each state (NaN where missing), ``x`` stays the true state of ``joint_states``. A bag
+    with estimates but no ``joint_states`` (an external arm whose driver publishes only
+    its sensors) has no true state: its rows are the estimate's stamps, ``x`` is the
+    estimate too and ``meta['x_is_estimate']`` says so.
     """
     from flex_msgs_util.bag import BagReader
     from flex_msgs_util.msgs import stamp_to_ns, unpack_by_name
@@ -33,9 +39,10 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     reader = BagReader(bag_dir)
     present = {t.name for t in reader.topics()}
     torque_topics = ("/slow_torque", "/fast_torque", "/torque_cmd")
-    wanted = [t for t in ("/joint_states", "/reference", "/diagnostics", *torque_topics)
-              if t in present]
+    wanted = [t for t in ("/joint_states", "/state_estimate", "/reference", "/diagnostics",
+                          *torque_topics) if t in present]
     states, applied, refs, torques = {}, {}, {}, {t: {} for t in torque_topics}
+    estimates, est_applied = {}, {}
     modes, last_plant, last_manager = None, None, None
     for name, msg, _ in reader.decoded_messages(wanted):
         if name == "/diagnostics":
@@ -46,18 +53,23 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
                     last_manager = st  # an external arm's run: the manager's account
             continue
         stamp = stamp_to_ns(msg.header.stamp)
-        if name == "/joint_states":
+        if name in ("/joint_states", "/state_estimate"):
             if modes is None:
                 modes = sum(1 for n in msg.name if n.startswith("link1_mode"))
-            if stamp not in states:
-                states[stamp] = state_vector_from_msg(msg, modes)
-                applied[stamp] = unpack_by_name(msg, [f"{j}_rotor" for j in JOINTS], "effort")
+            into, eff = (states, applied) if name == "/joint_states" else (estimates,
+                                                                           est_applied)
+            if stamp not in into:
+                into[stamp] = state_vector_from_msg(msg, modes)
+                eff[stamp] = unpack_by_name(msg, [f"{j}_rotor" for j in JOINTS], "effort")
         elif name == "/reference":
             idx = [list(msg.joint_names).index(j) for j in JOINTS]
             p = msg.points[0]
             refs[stamp] = ([p.positions[i] for i in idx], [p.velocities[i] for i in idx])
         else:
             torques[name].setdefault(stamp, unpack_by_name(msg, JOINTS, "effort"))
+    x_is_estimate = not states and bool(estimates)
+    if x_is_estimate:  # no true state recorded: the estimate is all there is
+        states, applied = estimates, est_applied
     stamps = sorted(states)
     if refs and stamps and stamps[0] not in refs:
         # States before the motion's start (an external arm publishes before the stack is
@@ -79,6 +91,9 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     for key, topic in zip(("u_bar", "u_f", "u"), torque_topics, strict=True):
         rows[key] = [torques[topic].get(s, nan2) for s in stamps]
     modes = modes or 2
+    if estimates:
+        nan_x = [math.nan] * (8 + 4 * modes)
+        rows["x_hat"] = [estimates.get(s, nan_x) for s in stamps]
     params = params if params is not None else ArmParams(modes=modes)
     outcome, cause, t_event, values = "finished", "", math.nan, {}
     if last_plant is None and last_manager is not None:
@@ -96,4 +111,5 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     return Samples.from_rows(rows, modes, model=ArmModel(params), outcome=outcome,
                              cause=cause, t_event_s=t_event,
                              meta={"source": str(bag_dir), "plant": values,
-                                   "undecodable": reader.undecodable})
+                                   "undecodable": reader.undecodable,
+                                   **({"x_is_estimate": True} if x_is_estimate else {})})

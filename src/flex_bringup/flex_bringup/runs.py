@@ -176,18 +176,30 @@ def domain_of(run_dir) -> int | None:
 
 
 def run_summary(samples, config: dict, run_dir, figures: list) -> dict:
-    """The ``summary.json`` of a run (schema :data:`SUMMARY_SCHEMA`, docs/RUNNING.md)."""
+    """The ``summary.json`` of a run (schema :data:`SUMMARY_SCHEMA`, docs/RUNNING.md).
+
+    ``metrics`` are taken on the true state (``x``: the plant's ``joint_states``), also on
+    estimates; there ``estimate`` says how well the estimate the controllers read followed
+    it (:func:`flex_analysis.metrics.estimate_metrics`; absent without estimates).
+    """
     from flex_analysis.compare import metrics, to_jsonable
+    from flex_analysis.metrics import estimate_metrics
 
     run_dir = Path(run_dir)
     m = metrics(samples) if len(samples) else {}
+    extra = {}
+    est = estimate_metrics(samples) if len(samples) else {}
+    if est:
+        extra["estimate"] = est
+    if samples.meta.get("x_is_estimate"):
+        extra["metrics_on"] = "estimate (no true state recorded)"
     return to_jsonable({
         "schema": SUMMARY_SCHEMA, "run_dir": str(run_dir), "bag": str(run_dir / "bag"),
         "config": config, "outcome": samples.outcome, "cause": samples.cause,
         "t_event_s": samples.t_event_s, "samples": len(samples), "metrics": m,
         "stack": _plant_stats(samples), "figures": [str(f) for f in figures],
         "undecodable": samples.meta.get("undecodable", {}),
-        "undecodable_count": sum(samples.meta.get("undecodable", {}).values())})
+        "undecodable_count": sum(samples.meta.get("undecodable", {}).values()), **extra})
 
 
 def exit_code(outcome: str) -> int:

@@ -20,10 +20,12 @@ UNITS = {
     "t": "s", "stamps_ns": "ns", "x": "SI (state layout)", "theta_d": "rad",
     "theta_d_dot": "rad/s", "u_bar": "N m", "u_f": "N m", "u": "N m", "u_applied": "N m",
     "e_f": "rad/s", "z_norm": "-", "w_norm": "-", "v_norm": "-", "f_hat": "N m",
-    "tip": "m", "tip_deflection": "m", "energy": "J",
+    "tip": "m", "tip_deflection": "m", "energy": "J", "x_hat": "SI (state layout)",
 }
 
-_ROW_FIELDS = tuple(UNITS)
+#: Optional row fields of the state's width (NaN when absent).
+_STATE_FIELDS = ("x_hat",)
+_ROW_FIELDS = tuple(f for f in UNITS if f not in _STATE_FIELDS)
 
 
 def _compiled(model):
@@ -76,6 +78,9 @@ class Samples:
     meta : dict
         Where the samples come from and how the run was made (controller, gains, mode,
         deployment, wall time, steps per second, ...).
+    x_hat : ndarray (N, 8 + 4m)
+        The state estimate the controllers read at each state, on estimates (layout of
+        ``x``) [SI]; NaN when the run was on the true state (or the estimate is unknown).
     """
 
     t: np.ndarray
@@ -100,6 +105,16 @@ class Samples:
     cause: str = ""
     t_event_s: float = math.nan
     meta: dict = dataclasses.field(default_factory=dict)
+    x_hat: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.x_hat is None:
+            self.x_hat = np.full(np.shape(self.x), np.nan)
+
+    @property
+    def estimated(self) -> bool:
+        """True when the run was on estimates (some ``x_hat`` row is known)."""
+        return bool(len(self.x_hat)) and bool(np.isfinite(self.x_hat).any())
 
     # ------------------------------------------------------------------ access
     @property
@@ -133,7 +148,7 @@ class Samples:
 
     def rows(self, n: int) -> Samples:
         """The first ``n`` rows (the other fields unchanged)."""
-        kw = {f: getattr(self, f)[:n] for f in _ROW_FIELDS}
+        kw = {f: getattr(self, f)[:n] for f in (*_ROW_FIELDS, *_STATE_FIELDS)}
         return dataclasses.replace(self, **kw)
 
     # ------------------------------------------------------------------ building
@@ -149,6 +164,10 @@ class Samples:
             n, 8 + 4 * modes)
         out = {"t": np.asarray(rows.get("t", []), float),
                "stamps_ns": np.asarray(rows.get("stamps_ns", []), dtype=np.int64), "x": x}
+        for f in _STATE_FIELDS:
+            given = rows.get(f)
+            out[f] = (np.asarray(given, float).reshape(x.shape)
+                      if given is not None and len(given) == n else np.full(x.shape, np.nan))
         for f in _ROW_FIELDS:
             if f in out:
                 continue
@@ -172,7 +191,7 @@ class Samples:
         """Save every field to a ``.npz`` file (``meta`` as JSON text)."""
         import json
 
-        arrays = {f: getattr(self, f) for f in _ROW_FIELDS}
+        arrays = {f: getattr(self, f) for f in (*_ROW_FIELDS, *_STATE_FIELDS)}
         np.savez_compressed(path, **arrays, modes=self.modes, outcome=self.outcome,
                             cause=self.cause, t_event_s=self.t_event_s,
                             meta=json.dumps(self.meta, default=str))
@@ -184,6 +203,7 @@ class Samples:
 
         with np.load(path, allow_pickle=False) as z:
             kw = {f: z[f] for f in _ROW_FIELDS}
+            kw.update({f: z[f] for f in _STATE_FIELDS if f in z})  # older files: NaN
             return cls(modes=int(z["modes"]), outcome=str(z["outcome"]),
                        cause=str(z["cause"]), t_event_s=float(z["t_event_s"]),
                        meta=json.loads(str(z["meta"])), **kw)
