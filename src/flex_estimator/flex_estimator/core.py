@@ -29,17 +29,23 @@ disturbance states
   estimator_step` does the same): with w the interpolation weight at the previous
   estimate's θ2,
   z⁻ = A(θ2) z + B(θ2) u,  r = y − C(θ2) x⁻ − D u − bias,  z = z⁻ + K(θ2) r.
-- Measured intervals (a driver's jitter, a dropped sample): ``step(y, u, dt=h)`` predicts
-  over the interval h instead of the control period, bounded to :attr:`StateEstimator.
-  dt_band` (default [0.5, 2] control periods, the band of the stack's interval counters);
-  A and B come from a table of exact discretisations over that band (every 0.05 period),
-  interpolated linearly in h and θ2 (:func:`flex_estimator.kernels.estimator_step_dt`); the
-  gain stays the control period's (the error map (I − K C) A(h) is checked stable at
-  every table point). Measured (SNHC on estimates offline, the Quanser-like file, ±30 %
-  uniform period jitter): with the fixed period the link-rate estimate error grows from
-  0.2 % to 9 % of its RMS and q21's from 1.4 % to 3.1 %; with the measured interval they
-  stay at the no-jitter values (docs/SENSORS.md). An interval of exactly the control
-  period runs the one-period step (bit for bit what ``step(y, u)`` does).
+- Measured intervals (a driver's jitter, lost samples): ``step(y, u, dt=h)`` predicts
+  over the interval h instead of the control period. Inside :attr:`StateEstimator.dt_band`
+  (default [0.5, 2] control periods, the band of the stack's interval counters) A and B
+  come from a table of exact discretisations over the band (every 0.05 period),
+  interpolated linearly in h and θ2 (:func:`flex_estimator.kernels.estimator_step_dt`);
+  a longer gap is predicted in equal steps inside the band
+  (:meth:`StateEstimator.interval_steps`), the sample's torque held. The correction uses
+  the gain of the gap rounded to whole periods (:attr:`StateEstimator.K_gap`, up to
+  ``max_gap``: the steady-state gain of the arm sampled at that gap; the one-period gain
+  within half a period of the period). Every error map is checked stable. Measured
+  (SNHC on estimates offline, the Quanser-like file): under ±30 % uniform period jitter
+  the one-period prediction makes the link-rate estimate error grow from 0.2 % to 9 % of
+  its RMS and q21's from 1.4 % to 3.1 %, the measured interval keeps them at the
+  no-jitter values; a filter that gets every 6th sample diverges with the one-period gain
+  and is as good as with every sample with the gap's (docs/SENSORS.md). An interval of
+  exactly the control period runs the one-period step (bit for bit what ``step(y, u)``
+  does).
 - Start (:meth:`StateEstimator.initial_state`): at rest at the posture the encoders read
   (α from the motor encoders, θ from the link encoders or, without them, θ = α), q and
   every rate 0; the first sample only corrects.
@@ -380,6 +386,11 @@ class StateEstimator:
     dt_band : (float, float)
         Intervals a step may predict over, in control periods (``step(..., dt=h)``; h is
         clamped to it).
+    max_gap : int
+        Longest gap between samples [periods] with a gain of its own (:attr:`K_gap`; a
+        longer gap uses the longest's). Each period above 1 costs 13 Riccati solutions at
+        construction (about 0.1 s on 2 cores); 1: the one-period gain for every gap (no
+        samples are lost in lockstep).
 
     Attributes
     ----------
@@ -399,15 +410,22 @@ class StateEstimator:
         Intervals of the discretisation table [s] (over ``dt_band``).
     A_dt, B_dt : ndarray (n, g, nz, nz), (n, g, nz, 2)
         Model and torque input at each interval and grid point (``A_dt[j]`` at ``dts[j]``).
+    K_gap : ndarray (max_gap + 1, g, nz, ny)
+        Gain of a sample m periods after the previous one (``K_gap[1]`` is ``K``).
     """
 
     #: Spacing of the interval table [control periods].
     DT_STEP = 0.05
+    #: Predictions at most over one gap between samples (:meth:`interval_steps`).
+    MAX_PREDICTIONS = 50
+    #: The largest ``max_gap`` (the paper's arm at 1 ms has no Kalman gain for a gap of 27
+    #: periods: a mode aliases).
+    MAX_GAP = 25
 
     def __init__(self, model, sensors: SensorConfig, dt: float, noise: ProcessNoise | None = None,
                  n_grid: int = 13, *, allow_unobservable: bool = False, amplitude=None,
                  threshold: float = DEFAULT_THRESHOLD, compiled: bool | None = None,
-                 dt_band=(0.5, 2.0)):
+                 dt_band=(0.5, 2.0), max_gap: int = 1):
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise EstimatorError(f"dt: expected a control period > 0 [s], got {dt!r}")
         if isinstance(n_grid, bool) or not isinstance(n_grid, int) or n_grid < 2:
@@ -428,6 +446,7 @@ class StateEstimator:
         self.ny = self.sensors.ny
         self.grid = np.linspace(0.0, math.pi, n_grid)
         A, B, K, C = [], [], [], []
+        self._Q = []  # process noise of each design point (the gap gains need it)
         for t in self.grid:
             a, b, k, c = self._design(float(t))
             A.append(a)
@@ -435,6 +454,11 @@ class StateEstimator:
             K.append(k)
             C.append(c)
         self.A, self.B, self.K, self.C = (np.ascontiguousarray(np.array(v)) for v in (A, B, K, C))
+        if isinstance(max_gap, bool) or not isinstance(max_gap, int) or not (
+                1 <= max_gap <= self.MAX_GAP):
+            raise EstimatorError(f"max_gap: expected an integer in [1, {self.MAX_GAP}] "
+                                 f"periods, got {max_gap!r}")
+        self._gap_gains(max_gap)
         self.D = np.ascontiguousarray(self.sensors.D)
         self.bias = np.ascontiguousarray(self.sensors.bias)
         self._interval_table(dt_band)
@@ -523,7 +547,42 @@ class StateEstimator:
         if not (np.all(np.isfinite(K)) and rho < 1.0):
             raise EstimatorError(f"no stable steady-state Kalman gain at θ2 = {theta2:.3f} "
                                  f"rad (spectral radius {rho:.6f})")
+        self._Q.append(Q)
         return A, B, K, C
+
+    def _gap_gains(self, max_gap):
+        """K_gap[m]: the steady-state Kalman gain of the arm sampled every m periods
+        (m − 1 samples lost: the model A^m, the process noise Σ_k A^k Q A^kᵀ over the gap;
+        ``solve_discrete_are``), m = 2 .. ``max_gap``; K_gap[0] = K_gap[1] = K. Stable by
+        construction, checked: (I − K_m C) A^m (a gap of m repeated for ever). The
+        one-period gain is not: a filter that gets every 6th sample with it diverges."""
+        g, nz, nx, ny = len(self.grid), self.nz, self.nx, self.ny
+        Kg = np.empty((max_gap + 1, g, nz, ny))
+        Kg[0], Kg[1] = self.K, self.K
+        eye = np.eye(nz)
+        R = self.sensors.R
+        for i in range(g):
+            A, Q = self.A[i], self._Q[i]
+            Ca = np.hstack([self.C[i], np.zeros((ny, nz - nx))])
+            Am, Qm = A.copy(), Q.copy()
+            for m in range(2, max_gap + 1):
+                Am = A @ Am
+                Qm = A @ Qm @ A.T + Q
+                try:
+                    P = solve_discrete_are(Am.T, Ca.T, Qm, R)
+                except (ValueError, np.linalg.LinAlgError) as exc:
+                    raise EstimatorError(f"max_gap: no Kalman gain for a gap of {m} periods "
+                                         f"at θ2 = {self.grid[i]:.3f} rad ({exc}); use a "
+                                         "smaller max_gap") from None
+                S = Ca @ P @ Ca.T + R
+                K = np.linalg.solve(S, Ca @ P).T
+                rho = float(np.abs(np.linalg.eigvals((eye - K @ Ca) @ Am)).max())
+                if not (np.all(np.isfinite(K)) and rho < 1.0):
+                    raise EstimatorError(f"max_gap: no stable gain for a gap of {m} periods "
+                                         f"at θ2 = {self.grid[i]:.3f} rad (spectral radius "
+                                         f"{rho:.6f}); use a smaller max_gap")
+                Kg[m, i] = K
+        self.K_gap = np.ascontiguousarray(Kg)
 
     # -------------------------------------------------------------------------- running
     def reset(self, x0=None) -> None:
@@ -600,17 +659,39 @@ class StateEstimator:
                                  f"({', '.join(self.sensors.names)}), got {y.tolist()!r}")
         if u.shape != (2,) or not np.all(np.isfinite(u)):
             raise EstimatorError(f"u: expected 2 finite torques [N m], got {u.tolist()!r}")
-        predict = not self._first
-        h = min(max(dt, self.dts[0]), self.dts[-1])
+        h, n = self.interval_steps(dt)
+        K = self.K_gap[self.gap_periods(dt)]
+        if self._first:
+            n = 0
         if self._kernel_dt is not None:
             out = np.empty(self.nz)
-            self._kernel_dt(self.grid, self.dts, self.A_dt, self.B_dt, self.K, self.C,
-                            self.D, self.bias, self.z, y, u, h, predict, out)
+            self._kernel_dt(self.grid, self.dts, self.A_dt, self.B_dt, K, self.C,
+                            self.D, self.bias, self.z, y, u, h, n, out)
             self.z = out
         else:
-            self.z = self.reference_step(self.z, y, u, predict, dt=h)
+            self.z = self.reference_step(self.z, y, u, n > 0, dt=h, n=n, K=K)
         self._first = False
         return self.z[:self.nx].copy()
+
+    def interval_steps(self, dt: float) -> tuple[float, int]:
+        """How an interval ``dt`` [s] is predicted: ``(h, n)``, n predictions of h [s] each.
+
+        Inside :attr:`dt_band`: one of ``dt``. Below it: one of the band's lower edge.
+        Beyond it (samples lost on the way): ``n = ceil(dt / hi)`` predictions of ``dt / n``
+        (each inside the band), at most :attr:`MAX_PREDICTIONS`; a longer gap is predicted
+        as ``MAX_PREDICTIONS`` band edges (the torque of the sample held throughout: the
+        newest the estimator knows).
+        """
+        lo, hi = self.dts[0], self.dts[-1]
+        if dt <= hi:
+            return max(float(dt), lo), 1
+        n = min(int(math.ceil(dt / hi - 1e-12)), self.MAX_PREDICTIONS)
+        return min(float(dt) / n, hi), n
+
+    def gap_periods(self, dt: float) -> int:
+        """The gap of an interval ``dt`` [s] in periods (its gain: ``K_gap[m]``), rounded,
+        in [1, ``max_gap``]."""
+        return min(max(int(round(float(dt) / self.dt)), 1), len(self.K_gap) - 1)
 
     def _dt_weights(self, h):
         """(j, wd): the interval-table cell and the weight of point j + 1 at ``h`` [s]."""
@@ -619,24 +700,33 @@ class StateEstimator:
         j = min(max(int(np.searchsorted(d, h)) - 1, 0), len(d) - 2)
         return j, (h - d[j]) / (d[j + 1] - d[j])
 
-    def reference_step(self, z, y, u, predict: bool = True, dt: float | None = None
-                       ) -> np.ndarray:
-        """The numpy step (the kernels' reference): the new z from z, y, u (``dt``: over that
-        interval [s], from the interval table)."""
+    def reference_step(self, z, y, u, predict: bool = True, dt: float | None = None,
+                       n: int = 1, K=None) -> np.ndarray:
+        """The numpy step (the kernels' reference): the new z from z, y, u (``dt``: ``n``
+        predictions over that interval [s] each, from the interval table; the schedule's
+        weights taken before each; ``K`` (g, nz, ny) the gain schedule, default
+        :attr:`K`)."""
+        Ks = self.K if K is None else K
         i, w = self._weights(z[1])
         if predict:
             if dt is None:
                 A = (1.0 - w) * self.A[i] + w * self.A[i + 1]
                 B = (1.0 - w) * self.B[i] + w * self.B[i + 1]
+                z = A @ z + B @ u
             else:
                 j, wd = self._dt_weights(dt)
-                A = ((1.0 - wd) * ((1.0 - w) * self.A_dt[j, i] + w * self.A_dt[j, i + 1])
-                     + wd * ((1.0 - w) * self.A_dt[j + 1, i] + w * self.A_dt[j + 1, i + 1]))
-                B = ((1.0 - wd) * ((1.0 - w) * self.B_dt[j, i] + w * self.B_dt[j, i + 1])
-                     + wd * ((1.0 - w) * self.B_dt[j + 1, i] + w * self.B_dt[j + 1, i + 1]))
-            z = A @ z + B @ u
+                for k in range(n):
+                    if k:
+                        i, w = self._weights(z[1])
+                    A = ((1.0 - wd) * ((1.0 - w) * self.A_dt[j, i] + w * self.A_dt[j, i + 1])
+                         + wd * ((1.0 - w) * self.A_dt[j + 1, i]
+                                 + w * self.A_dt[j + 1, i + 1]))
+                    B = ((1.0 - wd) * ((1.0 - w) * self.B_dt[j, i] + w * self.B_dt[j, i + 1])
+                         + wd * ((1.0 - w) * self.B_dt[j + 1, i]
+                                 + w * self.B_dt[j + 1, i + 1]))
+                    z = A @ z + B @ u
         C = (1.0 - w) * self.C[i] + w * self.C[i + 1]
-        K = (1.0 - w) * self.K[i] + w * self.K[i + 1]
+        K = (1.0 - w) * Ks[i] + w * Ks[i + 1]
         r = y - C @ z[:self.nx] - self.D @ u - self.bias
         return z + K @ r
 

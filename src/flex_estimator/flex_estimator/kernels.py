@@ -93,47 +93,56 @@ def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
     return ok
 
 
-def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, predict, out):
-    """One estimator update over the interval ``h`` into ``out``; returns True when finite.
+def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, n_predict, out):
+    """One estimator update over ``n_predict`` intervals of ``h`` into ``out``; returns True
+    when ``out`` is finite.
 
     As :func:`_estimator_step`, but A and B come from the interval table: ``A`` (n, g, nz,
     nz) and ``B`` (n, g, nz, 2) at the intervals ``dts`` (n,) [s], increasing, interpolated
-    linearly in h (clamped to [dts[0], dts[-1]]) and in θ2 (bilinear); ``K`` and ``C`` are
-    the one-period schedule's (g, ...).
+    linearly in h (clamped to [dts[0], dts[-1]]) and in θ2 (bilinear; the θ2 weights taken
+    before each prediction); ``K`` and ``C`` are the one-period schedule's (g, ...), at the
+    weights of the last prediction. ``n_predict`` 0: correction only.
     """
     g_n = grid.shape[0]
     n_d = dts.shape[0]
     nz = z.shape[0]
     ny = y.shape[0]
     nx = C.shape[2]
-    t = abs((z[1] + math.pi) % (2.0 * math.pi) - math.pi)
-    t = min(max(t, grid[0]), grid[g_n - 1])
-    i = 0
-    while i < g_n - 2 and grid[i + 1] < t:
-        i += 1
-    w = (t - grid[i]) / (grid[i + 1] - grid[i])
-    v = 1.0 - w
     hh = min(max(h, dts[0]), dts[n_d - 1])
     j = 0
     while j < n_d - 2 and dts[j + 1] < hh:
         j += 1
     wd = (hh - dts[j]) / (dts[j + 1] - dts[j])
     vd = 1.0 - wd
-    if predict:
+    for r in range(nz):
+        out[r] = z[r]
+    tmp = z.copy()
+    i = 0
+    w = 0.0
+    for _ in range(max(n_predict, 1)):
+        t = abs((out[1] + math.pi) % (2.0 * math.pi) - math.pi)
+        t = min(max(t, grid[0]), grid[g_n - 1])
+        i = 0
+        while i < g_n - 2 and grid[i + 1] < t:
+            i += 1
+        w = (t - grid[i]) / (grid[i + 1] - grid[i])
+        if n_predict == 0:
+            break
+        v = 1.0 - w
+        for r in range(nz):
+            tmp[r] = out[r]
         for r in range(nz):
             s = 0.0
             for c in range(nz):
                 a = (vd * (v * A[j, i, r, c] + w * A[j, i + 1, r, c])
                      + wd * (v * A[j + 1, i, r, c] + w * A[j + 1, i + 1, r, c]))
-                s += a * z[c]
+                s += a * tmp[c]
             for c in range(2):
                 b = (vd * (v * B[j, i, r, c] + w * B[j, i + 1, r, c])
                      + wd * (v * B[j + 1, i, r, c] + w * B[j + 1, i + 1, r, c]))
                 s += b * u[c]
             out[r] = s
-    else:
-        for r in range(nz):
-            out[r] = z[r]
+    v = 1.0 - w
     res = y.copy()
     for r in range(ny):
         s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]

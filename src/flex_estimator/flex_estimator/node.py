@@ -30,10 +30,13 @@ and no sample for ``state_timeout`` (real time) is an ERROR in diagnostics.
   (:meth:`flex_estimator.core.StateEstimator.initial_state`; no prediction before it); a
   source restart starts it there again.
 * every sample: predict over the measured interval since the previous one, bounded to the
-  estimator's band around ``control_period`` (``measured_interval``; an interval of
-  exactly one period is the one-period step, so lockstep stays bit for bit), correct with
-  the sample, publish. A non-finite estimate is a fault (diagnostics ERROR ``fault: ...``;
-  the plant ends the run as diverged) and the node answers no more.
+  estimator's band around ``control_period``, a longer gap (samples lost: a driver's
+  drops, a subscriber that fell behind) in steps inside the band and corrected with the
+  gain of that gap (``measured_interval``, ``max_gap``: :meth:`flex_estimator.core.
+  StateEstimator.step`; an interval of exactly one period is the one-period step, so
+  lockstep stays bit for bit), correct with the sample, publish. A non-finite estimate is
+  a fault (diagnostics ERROR ``fault: ...``; the plant ends the run as diverged) and the
+  node answers no more.
 
 Diagnostics: ``sensors`` (the channels), ``observability`` (``ok`` or what is lost),
 ``residual_rms``/``residual_max`` (the noise-weighted residual y − C x̂ − bias of the
@@ -85,8 +88,13 @@ class StateEstimatorNode(PairingNode):
                         "the modes the controllers need (encoders only): on the model "
                         "alone, the loss in the log and diagnostics", read_only=True),
               ParamSpec("measured_interval", True, "predict over the measured interval "
-                        "between samples (bounded to [0.5, 2] control periods); false: "
-                        "always one control period", read_only=True),
+                        "between samples (in [0.5, 2] control periods; a longer gap in steps "
+                        "of at most 2, with the gain of that gap); false: always one "
+                        "control period", read_only=True),
+              ParamSpec("max_gap", 20, "realtime: the longest gap between samples with a "
+                        "gain of its own, designed at configure (about 0.1 s per period; a "
+                        "longer gap uses it; lockstep loses no sample: 1)", unit="periods",
+                        lo=1, hi=StateEstimator.MAX_GAP, read_only=True),
               source_param(SENSORS_TOPIC))
     slots = ("sensors",)
     primary = "sensors"
@@ -102,8 +110,10 @@ class StateEstimatorNode(PairingNode):
             raise ValueError("sensors_file: expected a sensor YAML file (e.g. "
                              "src/flex_plant_sim/config/sensors_quanser_2dsfl.yaml), got ''")
         cfg = load_sensor_file(path, self.control_period)  # SensorError: one line
+        max_gap = 1 if self.lockstep or not self.p("measured_interval") else self.p("max_gap")
         self.estimator = StateEstimator(ArmModel(self.arm), cfg, self.control_period,
-                                        allow_unobservable=self.p("allow_unobservable"))
+                                        allow_unobservable=self.p("allow_unobservable"),
+                                        max_gap=int(max_gap))
         est = self.estimator
         self.names = list(est.sensors.names)
         self.ny = est.ny

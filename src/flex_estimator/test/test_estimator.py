@@ -296,7 +296,7 @@ def test_an_interval_of_one_period_is_the_one_period_step():
     rng = sensors.rng()
     x = np.zeros(model.nx)
     x[model.slices["theta_dot"]] = [0.3, -0.1]
-    for k in range(20):
+    for _ in range(20):
         y = sensors.measure(x, np.array([0.1, 0.0]), rng)
         assert np.array_equal(a.step(y, [0.1, 0.0]), b.step(y, [0.1, 0.0], dt=DT))
     # ... and the interval table at one period holds the one-period model
@@ -305,33 +305,91 @@ def test_an_interval_of_one_period_is_the_one_period_step():
     np.testing.assert_allclose(a.A_dt[j], a.A, rtol=0, atol=1e-12)
 
 
-def test_intervals_are_bounded_to_the_band():
-    """An interval beyond the band predicts as the band's edge (clamped), not further."""
+def test_intervals_are_bounded_to_the_band_and_gaps_predicted_in_steps():
     model = ArmModel()
     cfg = load_sensors(QUANSER)
-    a, b = StateEstimator(model, cfg, DT), StateEstimator(model, cfg, DT)
+    est = StateEstimator(model, cfg, DT)
+    assert est.interval_steps(1.3 * DT) == (1.3 * DT, 1)
+    assert est.interval_steps(0.1 * DT) == (0.5 * DT, 1)  # the band's lower edge
+    h, n = est.interval_steps(10 * DT)
+    assert n == 5 and abs(h - 2 * DT) < 1e-15
+    h, n = est.interval_steps(7 * DT)
+    assert n == 4 and abs(h - 1.75 * DT) < 1e-15
+    assert est.interval_steps(1000 * DT) == (2 * DT, est.MAX_PREDICTIONS)
     y = SensorModel(model, cfg).ideal(np.zeros(model.nx), np.zeros(2))
-    for est in (a, b):
-        est.step(y, [0.0, 0.0])
-    assert np.array_equal(a.step(y, [0.2, 0.1], dt=10 * DT), b.step(y, [0.2, 0.1], dt=2 * DT))
+    est.step(y, [0.0, 0.0])
     with pytest.raises(EstimatorError, match=r"dt: expected an interval > 0"):
-        a.step(y, [0.0, 0.0], dt=-1e-3)
+        est.step(y, [0.0, 0.0], dt=-1e-3)
     with pytest.raises(EstimatorError, match=r"dt_band: expected \(lo, hi\)"):
         StateEstimator(model, cfg, DT, dt_band=(1.5, 2.0))
+
+
+def test_lost_samples_are_predicted_over_the_whole_gap():
+    """Only every 6th sample arrives (a subscriber that fell behind): predicted over the
+    6 periods and corrected with the gain of a 6-period gap, the first modal coordinates
+    stay within 2x of the error with every sample; with the one-period gain the filter
+    diverges (its error map over a 6-period gap is unstable)."""
+    model = ArmModel()
+    sim = Simulator(model)
+    sim.reset()
+    cfg = load_sensors(QUANSER)
+    sensors = SensorModel(model, cfg)
+    rng = sensors.rng()
+    every = StateEstimator(model, cfg, DT)
+    gap = StateEstimator(model, cfg, DT, max_gap=6)
+    one = StateEstimator(model, cfg, DT)
+    X, E_all, E_gap, E_one = [], [], [], []
+    u = np.zeros(2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(3000):
+            y = sensors.measure(sim.x, u, rng)
+            E_all.append(every.step(y, u))
+            if k % 6 == 0:
+                X.append(sim.x.copy())
+                dt = None if k == 0 else 6 * DT
+                E_gap.append(gap.step(y, u, dt=dt))
+                E_one.append(one.z[:one.nx].copy() if not np.all(np.isfinite(one.z))
+                             else one.step(y, u, dt=dt))
+            u = pulses(k * DT)
+            sim.step(u, DT)
+    X, E_gap, E_one = np.array(X), np.array(E_gap), np.array(E_one)
+    E_all = np.array(E_all)[::6]
+    q = model.slices["q"]
+    first = [0, model.m]
+
+    def err(E):
+        return (rms(E[:, q] - X[:, q]) / rms(X[:, q]))[first]
+
+    assert np.all(err(E_gap) < 2 * err(E_all) + 2e-3), (err(E_gap), err(E_all))
+    assert not np.all(err(E_one) < 1.0), err(E_one)  # NaN or far off: diverged
+    assert np.array_equal(gap.K_gap[1], gap.K) and gap.K_gap.shape[0] == 7
+
+
+def test_gap_gains_are_stable_for_every_gap():
+    est = StateEstimator(ArmModel(), load_sensors(BOTH), DT, max_gap=4)
+    for m in range(1, 5):
+        for i in range(len(est.grid)):
+            Ca = np.hstack([est.C[i], np.zeros((est.ny, est.nz - est.nx))])
+            Am = np.linalg.matrix_power(est.A[i], m)
+            rho = np.abs(np.linalg.eigvals((np.eye(est.nz) - est.K_gap[m, i] @ Ca) @ Am))
+            assert rho.max() < 1.0
+    assert est.gap_periods(3.4 * DT) == 3 and est.gap_periods(40 * DT) == 4
+    with pytest.raises(EstimatorError, match=r"max_gap: expected an integer in \[1, 25\]"):
+        StateEstimator(ArmModel(), load_sensors(BOTH), DT, max_gap=0)
 
 
 @pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
 def test_interval_kernel_equals_the_numpy_reference():
     X, _, model = simulate_jitter(BOTH, 0.3, True, duration=0.5)
     cfg = load_sensors(BOTH)
-    compiled = StateEstimator(model, cfg, DT, compiled=True)
-    reference = StateEstimator(model, cfg, DT, compiled=False)
+    compiled = StateEstimator(model, cfg, DT, compiled=True, max_gap=6)
+    reference = StateEstimator(model, cfg, DT, compiled=False, max_gap=6)
     sensors = SensorModel(model, cfg)
     rng, jr = sensors.rng(), np.random.default_rng(5)
     worst = 0.0
     for x in X:
         y = sensors.measure(x, np.array([0.05, -0.02]), rng)
-        h = DT * (1.0 + jr.uniform(-0.6, 1.2))  # inside and beyond the band
+        h = DT * (1.0 + jr.uniform(-0.6, 5.0))  # inside and beyond the band
         compiled.step(y, [0.05, -0.02], dt=h)
         reference.step(y, [0.05, -0.02], dt=h)
         worst = max(worst, float(np.abs(compiled.z - reference.z).max()
