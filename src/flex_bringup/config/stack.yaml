@@ -33,6 +33,8 @@
     monitor_period: 0.01  # sim time between tip, link1_tip and deflection messages [s] (read-only)
     marker_period: 0.03333333333333333  # sim time between arm_markers messages (the deformed arm for RViz/Foxglove) [s] (read-only)
     summary_file: ''  # write the run's statistics here as JSON when it ends ('' = no file) (read-only)
+    sensors_file: ''  # sensor YAML (flex_plant_sim/config/sensors_*.yaml): also publish what a real arm measures on `sensors`, seeded noise from the file ('' = no sensors topic; docs/SENSORS.md) (read-only)
+    min_sensor_subscribers: 1  # sensors subscribers (recorder not counted) to wait for before state 0, with sensors_file (the state estimator)
     publish_rate: 0.0  # chained deployment: rate of the control topics on DDS (0 = every period in lockstep; in realtime every period up to 1 kHz when the loop runs under SCHED_FIFO, else 100 Hz; the bag gets every period at any rate) [Hz] (read-only)
     source.torque_cmd: 'torque_summer'  # node allowed to publish torque_cmd ('' = any publisher) (read-only)
 /**/trajectory:
@@ -100,6 +102,23 @@
     source.fast_torque: 'fast_controller'  # node allowed to publish fast_torque ('' = any publisher) (read-only)
     autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
     state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
+/**/state_estimator:
+  ros__parameters:
+    mode: 'lockstep'  # timing mode (read-only)
+    control_period: 0.001  # control period [s] (read-only)
+    diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
+    executor: 'events'  # rclpy executor of the node's process (main) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
+    arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
+    modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
+    sensors_file: ''  # sensor YAML the samples come from (its channels, noise and rate: flex_plant_sim/config/sensors_*.yaml; required) (read-only)
+    allow_unobservable: false  # run even when the sensors cannot see the modes the controllers need (encoders only): on the model alone, the loss in the log and diagnostics (read-only)
+    measured_interval: true  # predict over the measured interval between samples (in [0.5, 2] control periods; a longer gap in steps of at most 2, with the gain of that gap); false: always one control period (read-only)
+    max_gap: 20  # realtime: the longest gap between samples with a gain of its own, designed at configure (about 0.1 s per period; a longer gap uses it; lockstep loses no sample: 1) [periods] (read-only)
+    source.sensors: 'plant'  # node allowed to publish sensors ('' = any publisher) (read-only)
+    autostart: true  # configure and activate at start-up (false: wait for a lifecycle manager, e.g. the run script, to do it) (read-only)
+    state_timeout: 0.05  # real time: no input for this long is a lost state (the summer sends zero torque, the controllers report ERROR; 0 = off) [s] (read-only)
 /**/recorder:
   ros__parameters:
     output: ''  # bag directory to create ('' = rosbag2_<date>-<time> in the working directory) (read-only)
@@ -120,6 +139,7 @@
     node_names: ['trajectory', 'slow_controller', 'fast_controller', 'torque_summer']  # the managed nodes, in chain order (read-only)
     manager_mode: 'startup'  # startup: configure and activate, then exit; external: run the experiment on the arm of `source` (read-only)
     source: 'plant'  # external: the node that publishes joint_states (read-only)
+    state_topic: 'joint_states'  # external: the topic of source's samples (sensors on estimates: the state estimator reads it) (read-only)
     wait: 30.0  # external: seconds to wait for the first state from source [s] (read-only)
     duration: 6.0  # external: state time of the experiment after activation [s] (read-only)
     stall_timeout: 5.0  # external: wall seconds without a state before the run ends as stalled [s] (read-only)

@@ -136,7 +136,8 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
               figures: bool = False, progress: bool = False, on_start=None,
               plant: str = "sim", source: str = "", wait: float | None = None,
               stamps: str = "sim", jitter: float = 0.0, drop_rate: float = 0.0,
-              repeat_rate: float = 0.0, theta0=None) -> StackRun:
+              repeat_rate: float = 0.0, theta0=None, sensors=None,
+              allow_unobservable: bool = False) -> StackRun:
     """Run the ROS 2 stack (as ``flexarm run`` does), record it and summarise it.
 
     The run script starts the recorder and the nodes (:mod:`flex_bringup.runner`), waits
@@ -199,6 +200,16 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         misbehave as drivers do.
     theta0 : sequence of float, optional
         The simulator's initial link angles [rad] (default [0, 0]).
+    sensors : path, optional
+        A sensor YAML (``src/flex_plant_sim/config/sensors_*.yaml``): the stack on
+        estimates. The plant (or the external arm's driver) publishes what the arm
+        measures, the state estimator turns it into the state the trajectory and the
+        controllers read; the metrics stay on the true state and ``summary['estimate']``
+        says how good the estimate was (docs/SENSORS.md). Separate and composed
+        deployments.
+    allow_unobservable : bool
+        Run the estimator even when the sensors cannot see the modes the controllers need
+        (encoders only), on the model alone; else such a file is refused.
 
     Returns
     -------
@@ -212,7 +223,8 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         The run script failed (``code``: 1 a node died, 2 a bad argument, 124 timeout); the
         text names the log folder.
     flex_bringup.runs.RunInputError
-        ``run_dir`` exists and is not empty, or ``plant_params`` has another mode count.
+        ``run_dir`` exists and is not empty, ``plant_params`` has another mode count, or
+        ``sensors`` is a bad sensor file or cannot see the modes (one line, code 2).
     flex_plant_sim.params.ParamError
         A bad arm parameter file (the message names the field).
     flex_msgs_util.params.ConfigError
@@ -246,6 +258,19 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
                             f"nodes read it), got {type(value).__name__}")
     arm = _params(params) or ArmParams()  # a bad file stops here, before any process starts
     plant_model = plant_arm(plant_params, arm)
+    if sensors is not None:
+        from .config import check_sensors
+        from .runs import RunInputError
+
+        if not isinstance(sensors, str | os.PathLike):
+            raise TypeError(f"sensors: expected the path of a sensor YAML file, got "
+                            f"{type(sensors).__name__}")
+        try:
+            check_sensors(str(sensors), str(params or ""),
+                          control_period=control_period or 1e-3,
+                          allow_unobservable=allow_unobservable)
+        except ValueError as exc:  # SensorError, UnobservableError: one line
+            raise RunInputError(f"--sensors: {exc}") from None
     if foxglove is not None:
         check_endpoint(foxglove_host or DEFAULT_HOST, foxglove, port_field="foxglove",
                        host_field="foxglove_host")
@@ -264,6 +289,9 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
                       repeat_rate=float(repeat_rate))
     if theta0 is not None:
         config["theta0"] = [float(v) for v in theta0]
+    if sensors is not None:
+        config["sensors"] = str(Path(sensors).resolve())
+        config["allow_unobservable"] = bool(allow_unobservable)
     config["rt_priority"], config["cpu"] = realtime_defaults(mode, deployment, rt_priority,
                                                              cpu)
     bag = runner.run_experiment(
@@ -272,7 +300,8 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
         rt_priority=rt_priority, cpu=cpu, domain=domain, progress=progress,
         foxglove=foxglove, foxglove_host=foxglove_host, plant_params_file=plant_params,
         plant=plant, source=source, wait=wait, stamps=stamps, jitter=jitter,
-        drop_rate=drop_rate, repeat_rate=repeat_rate, theta0=theta0)
+        drop_rate=drop_rate, repeat_rate=repeat_rate, theta0=theta0, sensors=sensors,
+        allow_unobservable=allow_unobservable)
     samples = bag_to_samples(bag, plant_model)  # tips and energy of the simulated arm
     check_bag_against_plant(samples, folder)
     samples.to_npz(folder / "samples.npz")

@@ -18,22 +18,29 @@ from flex_msgs_util.names import (
     CONTROLLERS,
     DEFAULT_GAINS,
     DEPLOYMENTS,
+    ESTIMATOR,
     EXECUTORS,
     GAIN_SETS,
     MODES,
 )
 from flex_msgs_util.params import check_choice, markdown_table, yaml_section
 
-#: The lifecycle-managed nodes (flex_msgs_util.managed), in chain order.
+#: The lifecycle-managed nodes (flex_msgs_util.managed), in chain order (and the state
+#: estimator, on estimates).
 MANAGED = ("trajectory", "slow_controller", "fast_controller", "torque_summer")
+#: The nodes that read ``joint_states``: on estimates they read ``state_estimate`` under that
+#: name (``-r joint_states:=state_estimate``) from the estimator.
+STATE_READERS = ("trajectory", "slow_controller", "fast_controller")
 
-__all__ = ["MANAGED", "check_arm_files", "documented_classes", "interfaces_md", "node_classes",
-           "parameter_tables", "realtime_defaults", "run_overrides", "stack_yaml",
-           "topic_table", "write_params_file"]
+__all__ = ["MANAGED", "STATE_READERS", "check_arm_files", "check_sensors",
+           "documented_classes", "interfaces_md", "node_classes", "parameter_tables",
+           "realtime_defaults", "run_overrides", "stack_yaml", "topic_table",
+           "write_params_file"]
 
 
 def node_classes() -> dict:
     """Node name -> node class, for every node of the stack (imports rclpy)."""
+    from flex_estimator.node import StateEstimatorNode
     from flex_fast_hinf.node import FastControllerNode
     from flex_msgs_util.recorder_node import RecorderNode
     from flex_msgs_util.summer_node import TorqueSummerNode
@@ -43,7 +50,8 @@ def node_classes() -> dict:
 
     return {"plant": PlantNode, "trajectory": TrajectoryNode,
             "slow_controller": SlowControllerNode, "fast_controller": FastControllerNode,
-            "torque_summer": TorqueSummerNode, "recorder": RecorderNode}
+            "torque_summer": TorqueSummerNode, ESTIMATOR: StateEstimatorNode,
+            "recorder": RecorderNode}
 
 
 def documented_classes() -> dict:
@@ -68,7 +76,8 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
                   plant_params_file: str = "", plant: str = "sim", source: str = "",
                   wait: float = 30.0, stamps: str = "sim", jitter: float = 0.0,
                   drop_rate: float = 0.0, repeat_rate: float = 0.0,
-                  theta0=None, extra: dict | None = None) -> dict:
+                  theta0=None, sensors: str = "", allow_unobservable: bool = False,
+                  extra: dict | None = None) -> dict:
     """The parameters of every node for one run: node name -> {parameter: value}.
 
     Parameters
@@ -110,6 +119,14 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         The simulator's stamps (``clock``: hardware style) and its misbehaviour.
     theta0 : sequence of float, optional
         The simulator's initial link angles [rad] (default [0, 0]).
+    sensors : str
+        A sensor YAML ('' = none): the stack on estimates. The plant publishes ``sensors``
+        (its ``sensors_file``; an external arm's driver publishes them itself), the state
+        estimator (the ``state_estimator`` section) reads them and publishes
+        ``state_estimate``, which the trajectory and the controllers read as their
+        ``joint_states`` (the deployment remaps it: :data:`STATE_READERS`) from
+        ``source.joint_states: state_estimator``. ``allow_unobservable`` is the
+        estimator's option of that name.
     extra : dict, optional
         node -> {parameter: value} merged last.
     """
@@ -130,6 +147,9 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         if not source:
             raise ValueError("--source: expected the name of the node that publishes "
                              "joint_states (the arm's driver)")
+    if sensors and deployment == "chained":
+        raise ValueError("--sensors: the chained deployment does not run the state "
+                         "estimator yet; expected --deployment separate or composed")
     slow_kind, fast_kind = CONTROLLERS[controller]
     # No node needs /clock: the state stamps are the time base (diagnostics carry the
     # newest answered stamp), so none subscribes to it (issue 14: messages cut).
@@ -154,22 +174,37 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
                             drop_rate=float(drop_rate), repeat_rate=float(repeat_rate))
     if theta0 is not None:
         out["plant"]["theta0"] = [float(v) for v in theta0]
+    managed = MANAGED
+    if sensors:
+        out["plant"].update(sensors_file=str(sensors), min_state_subscribers=0)
+        out[ESTIMATOR] = {**common, **arm, "sensors_file": str(sensors),
+                          "allow_unobservable": bool(allow_unobservable)}
+        for node in STATE_READERS:
+            out[node]["source.joint_states"] = ESTIMATOR
+        managed = (*MANAGED, ESTIMATOR)
     if deployment == "separate":  # the run script sequences them (lifecycle manager)
-        for node in MANAGED:
+        for node in managed:
             out[node]["autostart"] = False
         out["lifecycle_manager"] = {**common, "manager_mode": "startup"}
+        if sensors:
+            out["lifecycle_manager"]["node_names"] = list(managed)
     if plant == "external":
         del out["plant"]
-        for node in ("trajectory", "slow_controller", "fast_controller"):
-            out[node]["source.joint_states"] = str(source)
+        if sensors:  # the driver publishes the sensors; the controllers read the estimate
+            out[ESTIMATOR]["source.sensors"] = str(source)
+        else:
+            for node in STATE_READERS:
+                out[node]["source.joint_states"] = str(source)
         out["lifecycle_manager"].update(manager_mode="external", source=str(source),
                                         wait=float(wait), duration=float(duration),
                                         summary_file=str(summary_file),
                                         recorder_node=str(recorder))
+        if sensors:
+            out["lifecycle_manager"]["state_topic"] = "sensors"
     rt_priority, cpu = realtime_defaults(mode, deployment, rt_priority, cpu)
     if rt_priority or cpu >= 0:
         for node in ("plant", "trajectory", "slow_controller", "fast_controller",
-                     "torque_summer"):
+                     "torque_summer", ESTIMATOR):
             if node in out:
                 out[node].update(rt_priority=int(rt_priority), cpu=int(cpu))
     if recorder:
@@ -240,6 +275,35 @@ def check_arm_files(params_file: str = "", plant_params_file: str = "") -> None:
             raise ValueError(f"--plant-params {plant_params_file}: modes = {plant.modes}, "
                              f"expected the controllers' {design.modes} (the state layout "
                              "they read; model error goes in payload, k_s, EI, friction)")
+
+
+def check_sensors(sensors: str, params_file: str = "", *, control_period: float = 0.001,
+                  allow_unobservable: bool = False):
+    """A run's sensor file, checked before any process starts: the file (one line naming
+    the field), its rate against ``control_period`` [s] and what it can see of the
+    controllers' arm (``params_file``), as the plant and the estimator will check it.
+
+    Returns
+    -------
+    flex_estimator.core.Observability
+
+    Raises
+    ------
+    ValueError
+        :class:`flex_plant_sim.sensors.SensorError`, or
+        :class:`flex_estimator.core.UnobservableError` without ``allow_unobservable``
+        (one line: what cannot be seen and why).
+    """
+    from flex_estimator.core import check_observability
+    from flex_plant_sim.interface import load_sensor_file
+    from flex_plant_sim.model import ArmModel
+    from flex_plant_sim.params import load_params
+    from flex_plant_sim.sensors import SensorModel
+
+    cfg = load_sensor_file(sensors, control_period)
+    model = ArmModel(load_params(params_file or None))
+    return check_observability(model, SensorModel(model, cfg, compiled=False),
+                               allow_unobservable=allow_unobservable)
 
 
 def _yaml_scalar(value) -> str:
@@ -343,6 +407,9 @@ def main(argv=None) -> int:
     ap.add_argument("--drop-rate", type=float, default=0.0)
     ap.add_argument("--repeat-rate", type=float, default=0.0)
     ap.add_argument("--theta0", default="", help="the simulator's start 'T1,T2' [rad]")
+    ap.add_argument("--sensors", default="", help="a sensor YAML: the stack on estimates")
+    ap.add_argument("--allow-unobservable", action="store_true",
+                    help="the estimator runs on what the sensors can see")
     ap.add_argument("--out", default="-", help="file to write ('-' = stdout)")
     ap.add_argument("--stack-yaml", action="store_true", help="print config/stack.yaml")
     ap.add_argument("--tables", action="store_true", help="print the parameter tables")
@@ -360,6 +427,9 @@ def main(argv=None) -> int:
         return 0
     try:
         check_arm_files(a.params, a.plant_params)
+        if a.sensors:
+            check_sensors(a.sensors, a.params, control_period=a.control_period,
+                          allow_unobservable=a.allow_unobservable)
         ov = run_overrides(a.controller, a.gains, a.mode, a.duration, a.params,
                            control_period=a.control_period, executor=a.executor,
                            recorder=a.recorder, bag=a.bag, deployment=a.deployment,
@@ -370,7 +440,8 @@ def main(argv=None) -> int:
                            jitter=a.jitter, drop_rate=a.drop_rate,
                            repeat_rate=a.repeat_rate,
                            theta0=[float(v) for v in a.theta0.split(",")] if a.theta0
-                           else None)
+                           else None, sensors=a.sensors,
+                           allow_unobservable=a.allow_unobservable)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -8,7 +8,9 @@ added the nodes' start-up times: 10 s instead of 5 on a loaded machine) and acti
 them one at a time, downstream first (torque_summer, fast_controller, slow_controller,
 trajectory), so that when the trajectory starts answering states everything after it
 answers too. It deactivates them with the summer first, whose zero torque is the first
-thing that happens.
+thing that happens. On estimates (``flexarm run --sensors FILE``) the state estimator is
+one of them (``node_names``): it is activated last (it feeds the trajectory and the
+controllers) and deactivated last.
 
 ``mode: startup``
     Configure and activate, then exit (0; 2 when a node's configure failed: its reason is
@@ -16,7 +18,8 @@ thing that happens.
     plant.
 ``mode: external``
     The experiment on an arm driven by another node (``source``: the node that publishes
-    ``joint_states`` and reads ``torque_cmd``, e.g. a real arm's driver). Configure; wait up
+    ``joint_states`` and reads ``torque_cmd``, e.g. a real arm's driver; on estimates it
+    publishes ``sensors`` instead: ``state_topic``). Configure; wait up
     to ``wait`` seconds for the first state from ``source`` (else exit 4 naming it);
     activate (the trajectory holds the measured posture and starts the paper motion from
     it); after ``duration`` seconds of *state* time (the stamps' time, whatever clock they
@@ -41,7 +44,7 @@ from lifecycle_msgs.srv import ChangeState, GetState
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from flex_msgs_util.names import NODES
+from flex_msgs_util.names import ESTIMATOR, NODES, SENSORS_TOPIC, STATE_ESTIMATE_TOPIC
 from flex_msgs_util.node import EXIT, FlexNode, PeerWatch, SourceGuard, graph_missing, run_node
 from flex_msgs_util.params import ParamSpec
 from flex_msgs_util.qos import ARRIVAL_DEPTH, control_qos
@@ -52,8 +55,12 @@ __all__ = ["ACTIVATE_ORDER", "CONFIGURE_ORDER", "LifecycleManager", "main"]
 #: The managed nodes, in the order of the chain (configure); activation runs downstream
 #: first, deactivation starts with the summer (zero torque at once).
 CONFIGURE_ORDER = ("trajectory", "slow_controller", "fast_controller", "torque_summer")
-ACTIVATE_ORDER = ("torque_summer", "fast_controller", "slow_controller", "trajectory")
-DEACTIVATE_ORDER = ("torque_summer", "trajectory", "slow_controller", "fast_controller")
+#: Every node the manager may run (``node_names``): the estimator only on estimates.
+KNOWN = (ESTIMATOR, *CONFIGURE_ORDER)
+ACTIVATE_ORDER = ("torque_summer", "fast_controller", "slow_controller", "trajectory",
+                  ESTIMATOR)
+DEACTIVATE_ORDER = ("torque_summer", "trajectory", "slow_controller", "fast_controller",
+                    ESTIMATOR)
 #: Seconds a node may take to answer a transition (configure designs gain schedules).
 ANSWER_TIMEOUT_S = 120.0
 
@@ -69,6 +76,9 @@ class LifecycleManager(FlexNode):
                   choices=("startup", "external"), read_only=True),
         ParamSpec("source", "plant", "external: the node that publishes joint_states",
                   read_only=True),
+        ParamSpec("state_topic", "joint_states", "external: the topic of source's samples "
+                  "(sensors on estimates: the state estimator reads it)",
+                  choices=("joint_states", SENSORS_TOPIC), read_only=True),
         ParamSpec("wait", 30.0, "external: seconds to wait for the first state from source",
                   unit="s", lo=0.0, hi=3600.0, read_only=True),
         ParamSpec("duration", 6.0, "external: state time of the experiment after "
@@ -89,10 +99,10 @@ class LifecycleManager(FlexNode):
 
     def setup(self):
         self.names = list(self.p("node_names"))
-        unknown = sorted(set(self.names) - set(CONFIGURE_ORDER))
+        unknown = sorted(set(self.names) - set(KNOWN))
         if unknown:
             raise ValueError(f"node_names: unknown node(s) {unknown}; expected some of "
-                             f"{list(CONFIGURE_ORDER)}")
+                             f"{list(KNOWN)}")
         self.external = self.p("manager_mode") == "external"
         self.outcome, self.cause, self.step_name = "waiting", "", "configure"
         self.first_stamp = self.last_stamp = None
@@ -105,16 +115,19 @@ class LifecycleManager(FlexNode):
         self._lc_clients = {n: (self.create_client(ChangeState, f"{n}/change_state"),
                              self.create_client(GetState, f"{n}/get_state"))
                          for n in self.names}
-        self._queue = [("configure", n) for n in CONFIGURE_ORDER if n in self.names]
+        self._queue = [("configure", n) for n in KNOWN if n in self.names]
         self._pending = []  # (transition, node, future, sent at) awaiting an answer
-        self.peers = PeerWatch(NODES, self.get_name())
+        self.estimated = ESTIMATOR in self.names
+        self.peers = PeerWatch((*NODES, ESTIMATOR) if self.estimated else NODES,
+                               self.get_name())
         self.create_subscription(DiagnosticArray, "diagnostics", self._on_diagnostics, 50)
         if self.external:
             self._src = self.p("source")
-            self.state_sub = self.create_subscription(JointState, "joint_states",
+            self._topic = self.p("state_topic")
+            self.state_sub = self.create_subscription(JointState, self._topic,
                                                       self._on_state,
                                                       control_qos(ARRIVAL_DEPTH), raw=True)
-            self._guard = SourceGuard(self, self.state_sub, "joint_states", self._src)
+            self._guard = SourceGuard(self, self.state_sub, self._topic, self._src)
             # the motion's start: the first state the trajectory answered after activation
             self.create_subscription(JointTrajectory, "reference", self._on_reference,
                                      control_qos(), raw=True)
@@ -213,9 +226,9 @@ class LifecycleManager(FlexNode):
                 self._activate(now)
             elif now - self._wait_from > self.p("wait"):
                 if self.last_stamp is None:
-                    self._fail(f"no joint_states from {self._src} within {self.p('wait'):g} "
-                               "s (is the driver running, on this ROS domain?)",
-                               EXIT["stalled"])
+                    self._fail(f"no {self._topic} from {self._src} within "
+                               f"{self.p('wait'):g} s (is the driver running, on this ROS "
+                               "domain?)", EXIT["stalled"])
                 else:
                     self._fail(f"the stack's graph is incomplete after {self.p('wait'):g} s: "
                                f"{'; '.join(self._missing)}", EXIT["stalled"])
@@ -233,7 +246,7 @@ class LifecycleManager(FlexNode):
         elif self.step_name == "running" and self.external:
             last = self.t_state_wall or self.t_active_wall
             if now - last > self.p("stall_timeout"):
-                self._finish("stalled", f"no joint_states from {self._src} for "
+                self._finish("stalled", f"no {self._topic} from {self._src} for "
                              f"{self.p('stall_timeout'):g} s", EXIT["stalled"])
         elif self.step_name == "deactivate":
             self._done = True
@@ -241,8 +254,12 @@ class LifecycleManager(FlexNode):
     def _graph_settled(self, now) -> bool:
         """External: every control topic has its publisher and subscribers (the recorder
         among them), for :attr:`SETTLE_S`: nothing the motion publishes is lost."""
-        needs = [("joint_states", 1, 3), ("reference", 1, 1), ("slow_torque", 1, 2),
-                 ("fast_torque", 1, 1), ("torque_cmd", 1, 1)]
+        needs = [("reference", 1, 1), ("slow_torque", 1, 2), ("fast_torque", 1, 1),
+                 ("torque_cmd", 1, 1)]
+        if self.estimated:  # the estimator reads the samples, the controllers its estimate
+            needs += [(self._topic, 1, 1), (STATE_ESTIMATE_TOPIC, 1, 3)]
+        else:
+            needs.append((self._topic, 1, 3))
         self._missing = graph_missing(self, needs, self.p("recorder_node"))
         if self._missing:
             self._settled_since = None

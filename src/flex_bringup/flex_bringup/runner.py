@@ -136,7 +136,7 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
                    plant_params_file=None, plant: str = "sim", source: str = "",
                    wait: float | None = None, stamps: str = "sim", jitter: float = 0.0,
                    drop_rate: float = 0.0, repeat_rate: float = 0.0,
-                   theta0=None) -> Path:
+                   theta0=None, sensors=None, allow_unobservable: bool = False) -> Path:
     """Run one experiment through the run script; return the bag directory.
 
     Parameters
@@ -176,6 +176,9 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
     stamps, jitter, drop_rate, repeat_rate, theta0
         The simulator in hardware style (``stamps='clock'``) and its misbehaviour, and its
         initial link angles [rad].
+    sensors : path, optional
+        A sensor YAML: the stack on estimates (the run script's ``--sensors``);
+        ``allow_unobservable`` its ``--allow-unobservable``.
 
     Raises
     ------
@@ -234,6 +237,10 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
                 cmd += [flag, repr(float(value))]
         if theta0 is not None:
             cmd += ["--theta0", ",".join(repr(float(v)) for v in theta0)]
+        if sensors:
+            cmd += ["--sensors", str(Path(sensors).resolve())]
+            if allow_unobservable:
+                cmd += ["--allow-unobservable"]
         if foxglove is not None:
             cmd += ["--foxglove", str(int(foxglove))]
             if foxglove_host:

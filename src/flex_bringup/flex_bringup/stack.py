@@ -1,7 +1,9 @@
 """The stack in one process, over topics (the ``composed`` deployment), and its samples.
 
 :func:`build_nodes` creates the five node classes (and optionally the recorder) on one
-context with a run's parameters (:func:`flex_bringup.config.run_overrides`);
+context with a run's parameters (:func:`flex_bringup.config.run_overrides`), and the state
+estimator when the run is on estimates (its ``sensors_file`` is set: the trajectory and the
+controllers then read its ``state_estimate`` as their ``joint_states``, remapped per node);
 :func:`run_in_process` spins them on one executor until the plant's run ends and returns
 the run's :class:`flex_chain.samples.Samples`, assembled from the nodes' histories by
 stamp. :func:`main` is the ``composed_stack`` executable: the same five nodes in one
@@ -22,28 +24,82 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
 from flex_chain.samples import Samples
-from flex_msgs_util.names import NODES, RECORDER
-from flex_msgs_util.node import CONFIG_ERRORS, EXIT, init_ros, make_executor, one_line
+from flex_msgs_util.names import ESTIMATOR, NODES, RECORDER, STATE_ESTIMATE_TOPIC
+from flex_msgs_util.node import (
+    CONFIG_ERRORS,
+    EXIT,
+    ConfigureFailed,
+    init_ros,
+    make_executor,
+    one_line,
+)
 
-from .config import node_classes, run_overrides
+from .config import STATE_READERS, node_classes, run_overrides
 
 __all__ = ["build_nodes", "main", "run_in_process", "samples_from_nodes", "settle_recorder"]
+
+
+#: Node-local ROS arguments of the state readers on estimates.
+ESTIMATE_REMAP = ["--ros-args", "-r", f"joint_states:={STATE_ESTIMATE_TOPIC}"]
+
+
+def _estimator(classes, context, overrides, kw):
+    """The state estimator when the run is on estimates, else None.
+
+    Its own ``sensors_file`` decides (from ``overrides``, or from the ``--ros-args`` of the
+    process): it is built with ``autostart`` false, kept only with a sensor file, and then
+    configured and activated here, as every node of an in-process deployment is.
+    """
+    values = dict((overrides or {}).get(ESTIMATOR, {}))
+    if overrides is not None and ESTIMATOR not in overrides:
+        return None
+    values["autostart"] = False
+    node = classes[ESTIMATOR](context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in values.items()], **kw)
+    if not node.p("sensors_file"):
+        node.destroy_node()
+        return None
+    try:
+        node.trigger_configure()
+        if not node.configured:
+            raise ConfigureFailed(node.configure_error or "configure failed")
+        node.trigger_activate()
+    except BaseException:
+        node.destroy_node()
+        raise
+    return node
 
 
 def build_nodes(context, overrides: dict | None = None, *, keep_history: bool = False,
                 chained: bool = False, recorder: bool = False) -> dict:
     """The stack's nodes on ``context``: name -> node (the plant last, so it finds the
-    others' endpoints at once). ``overrides``: node -> {parameter: value}."""
+    others' endpoints at once). ``overrides``: node -> {parameter: value} (None: the
+    process's ``--ros-args`` only). On estimates (the estimator's ``sensors_file``) the
+    state estimator comes first, and the trajectory and the controllers read its
+    ``state_estimate`` as their ``joint_states`` (:data:`ESTIMATE_REMAP`)."""
     classes = node_classes()
     names = [n for n in NODES[1:]] + ([RECORDER] if recorder else []) + ["plant"]
     nodes = {}
     try:
+        kw = {"keep_history": keep_history, "chained": chained}
+        estimator = _estimator(classes, context, overrides, kw)
+        if estimator is not None:
+            nodes[ESTIMATOR] = estimator
         for name in names:
             values = (overrides or {}).get(name, {})
             params = [Parameter(k, value=v) for k, v in values.items()]
-            kw = {} if name == RECORDER else {"keep_history": keep_history,
-                                             "chained": chained}
-            nodes[name] = classes[name](context=context, parameter_overrides=params, **kw)
+            node_kw = {} if name == RECORDER else dict(kw)
+            if estimator is not None and name in STATE_READERS:
+                node_kw["cli_args"] = ESTIMATE_REMAP
+            nodes[name] = classes[name](context=context, parameter_overrides=params,
+                                        **node_kw)
+        plant = nodes["plant"]
+        if bool(plant.p("sensors_file")) != (estimator is not None):
+            raise ValueError(
+                "sensors_file: the plant's and the state estimator's go together (set both "
+                "for a run on estimates, or neither), got plant "
+                f"{plant.p('sensors_file')!r}, estimator "
+                f"{'' if estimator is None else estimator.p('sensors_file')!r}")
     except Exception:
         for node in nodes.values():
             node.destroy_node()
@@ -58,6 +114,10 @@ def samples_from_nodes(nodes: dict, dt: float, meta: dict | None = None) -> Samp
     rows = {k: [] for k in ("t", "stamps_ns", "x", "u_applied", "theta_d", "theta_d_dot",
                             "u_bar", "u_f", "u", "e_f", "z_norm", "w_norm", "v_norm",
                             "f_hat")}
+    est = nodes.get(ESTIMATOR)
+    by_est = {h["stamp"]: h["x_hat"] for h in est.history} if est is not None else None
+    if by_est is not None:
+        rows["x_hat"] = []
     nan2 = np.full(2, np.nan)
     period_ns = plant.period_ns
     for h in plant.history:
@@ -77,6 +137,8 @@ def samples_from_nodes(nodes: dict, dt: float, meta: dict | None = None) -> Samp
             rows[key].append(sl[key] if sl else math.nan)
         rows["u_f"].append(f["u_f"] if f else nan2)
         rows["u"].append(u["u"] if u else nan2)
+        if by_est is not None:
+            rows["x_hat"].append(by_est.get(s, np.full(len(h["x"]), np.nan)))
     loop = plant.loop
     return Samples.from_rows(rows, plant.model.m, model=plant.model,
                              outcome=loop.status if loop.ended else "stopped",
@@ -104,7 +166,8 @@ def settle_recorder(rec, plant, ex, timeout: float = 2.0) -> bool:
 def run_in_process(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,
                    mode: str = "lockstep", params_file=None, record_dir=None, context=None,
                    *, control_period: float = 0.001, executor: str = "single",
-                   timeout: float | None = None, extra: dict | None = None) -> Samples:
+                   timeout: float | None = None, extra: dict | None = None,
+                   sensors: str = "", allow_unobservable: bool = False) -> Samples:
     """Run the whole stack in this process (one executor, over topics); return its samples.
 
     Parameters
@@ -119,6 +182,9 @@ def run_in_process(controller: str = "sclc", gains: str = "tuned", duration: flo
         Wall-clock limit [s] (default 60 s + 50 ms per step); TimeoutError beyond it.
     extra : dict, optional
         node -> {parameter: value} merged into the run's parameters.
+    sensors, allow_unobservable
+        On estimates: a sensor YAML (:func:`flex_bringup.config.run_overrides`); the
+        samples then carry the estimate in ``x_hat``.
 
     Returns
     -------
@@ -133,7 +199,8 @@ def run_in_process(controller: str = "sclc", gains: str = "tuned", duration: flo
     overrides = run_overrides(controller, gains, mode, duration, str(params_file or ""),
                               control_period=control_period, executor=executor,
                               recorder=RECORDER if record_dir else "", bag=str(record_dir or ""),
-                              deployment="composed", extra=extra)
+                              deployment="composed", extra=extra, sensors=str(sensors or ""),
+                              allow_unobservable=allow_unobservable)
     n_steps = int(round(duration / control_period))
     timeout = 60.0 + 0.05 * n_steps if timeout is None else timeout
     nodes, ex = {}, None

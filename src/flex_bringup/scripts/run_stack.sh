@@ -10,7 +10,7 @@
 #                [--no-record] [--foxglove PORT [--foxglove-host HOST]]
 #                [--plant sim|external] [--source NODE] [--wait S]
 #                [--stamps sim|clock] [--jitter J] [--drop-rate P] [--repeat-rate P]
-#                [--theta0 T1,T2]
+#                [--theta0 T1,T2] [--sensors FILE [--allow-unobservable]]
 #
 # --rt-priority / --cpu (default auto): the control loop's SCHED_FIFO priority and CPU.
 # auto: priority 50 and the last CPU for the chained deployment in realtime (one control
@@ -38,6 +38,15 @@
 # without one publishes. --stamps clock makes the simulator behave as a driver (its ROS
 # clock's stamps, its own timer, the newest command; --jitter, --drop-rate, --repeat-rate
 # misbehave as drivers do); --theta0 is its initial posture.
+# --sensors FILE: the stack on estimates (docs/SENSORS.md). The plant publishes what a real
+# arm measures on `sensors` (its sensors_file), the state estimator (flex_estimator
+# state_estimator, a lifecycle node) reads them and publishes `state_estimate`, and the
+# trajectory, slow_controller and fast_controller read it as their joint_states
+# (-r joint_states:=state_estimate, source.joint_states state_estimator); joint_states
+# stays the true state, recorded for evaluation. A sensor set that cannot see the modes
+# the controllers need is refused before any node starts (exit 2), unless
+# --allow-unobservable. With --plant external the estimator reads the driver's `sensors`
+# (source.sensors = --source). Separate and composed deployments.
 # --foxglove PORT adds the Foxglove bridge (flex_foxglove foxglove_bridge), also its own
 # process, started before the nodes (a client can connect before state 0) and stopped with
 # them: every topic live on ws://HOST:PORT (HOST default 127.0.0.1; PORT 0 = any free
@@ -92,6 +101,7 @@ controller=snhc; gains=residual; mode=lockstep; deployment=separate; duration=6.
 params=""; plant_params=""; out=""; control_period=""; rate=""; run_timeout=""
 executor=events; rt_priority=auto; cpu=auto; record=1; foxglove_port=""; foxglove_host=127.0.0.1
 plant=sim; source=""; wait_s=30; stamps=sim; jitter=0; drop_rate=0; repeat_rate=0; theta0=""
+sensors=""; allow_unobservable=0
 while [[ $# -gt 0 ]]; do
     case "$1" in
         --controller) controller="${2:?--controller needs a value}"; shift 2 ;;
@@ -119,6 +129,8 @@ while [[ $# -gt 0 ]]; do
         --drop-rate) drop_rate="${2:?--drop-rate needs a value}"; shift 2 ;;
         --repeat-rate) repeat_rate="${2:?--repeat-rate needs a value}"; shift 2 ;;
         --theta0) theta0="${2:?--theta0 needs T1,T2}"; shift 2 ;;
+        --sensors) sensors="${2:?--sensors needs a sensor YAML file}"; shift 2 ;;
+        --allow-unobservable) allow_unobservable=1; shift ;;
         -h|--help) usage; exit 0 ;;
         *) usage; die "unknown argument '$1'" ;;
     esac
@@ -164,6 +176,10 @@ fi
 if [[ -n "$plant_params" ]]; then
     [[ -f "$plant_params" ]] || die "--plant-params: no such file '$plant_params'"
     plant_params="$(cd "$(dirname "$plant_params")" && pwd)/$(basename "$plant_params")"
+fi
+if [[ -n "$sensors" ]]; then
+    [[ -f "$sensors" ]] || die "--sensors: no such file '$sensors'"
+    sensors="$(cd "$(dirname "$sensors")" && pwd)/$(basename "$sensors")"
 fi
 if [[ -z "$out" ]]; then out="$PWD/runs/$(date +%Y%m%d-%H%M%S)"; fi
 mkdir -p "$out"
@@ -233,6 +249,9 @@ stack_yaml="$ROOT/src/flex_bringup/config/stack.yaml"
 [[ -f "$stack_yaml" ]] || stack_yaml="$ROOT/install/flex_bringup/share/flex_bringup/config/stack.yaml"
 run_yaml="$out/params.yaml"
 recorder_name=""; (( record )) && recorder_name=recorder
+sensor_args=()
+[[ -n "$sensors" ]] && sensor_args+=(--sensors "$sensors")
+(( allow_unobservable )) && sensor_args+=(--allow-unobservable)
 "$python" -m flex_bringup.config --controller "$controller" --gains "$gains" --mode "$mode" \
     --duration "$duration" --params "$params" --plant-params "$plant_params" \
     --control-period "$control_period" \
@@ -241,7 +260,7 @@ recorder_name=""; (( record )) && recorder_name=recorder
     --cpu "$cpu" --foxglove-port "${foxglove_port:--1}" --foxglove-host "$foxglove_host" \
     --plant "$plant" --source "$source" --wait "$wait_s" --stamps "$stamps" \
     --jitter "$jitter" --drop-rate "$drop_rate" --repeat-rate "$repeat_rate" \
-    --theta0 "$theta0" --out "$run_yaml" 2>"$logs/config.err" \
+    --theta0 "$theta0" "${sensor_args[@]}" --out "$run_yaml" 2>"$logs/config.err" \
     || die "$(tail -n 1 "$logs/config.err" | sed 's/^error: //')"
 param_args=()
 [[ -f "$stack_yaml" ]] && param_args+=(--params-file "$stack_yaml")
@@ -271,10 +290,11 @@ read -r _ _ _ _ pgid _ <"/proc/$$/stat" 2>/dev/null || pgid="$(ps -o pgid= -p $$
 printf '%s process-group\n' "$pgid" >"$out/pids.txt"
 stopping=0
 
-start_node() {  # start_node NAME PKG EXE MODULE
+start_node() {  # start_node NAME PKG EXE MODULE [ROS ARGUMENT...] (after the params files)
     local name=$1 cmd=()
     launcher "$2" "$3" "$4"
-    "${cmd[@]}" --ros-args "${param_args[@]}" >"$logs/$name.log" 2>&1 &
+    shift 4
+    "${cmd[@]}" --ros-args "${param_args[@]}" "$@" >"$logs/$name.log" 2>&1 &
     local pid=$!
     names+=("$name"); pids+=("$pid"); logfile+=("$logs/$name.log")
     printf '%s %s\n' "$pid" "$name" >>"$out/pids.txt"
@@ -384,11 +404,19 @@ if [[ -n "$foxglove_port" ]]; then
 fi
 case "$deployment" in
     separate)
-        start_node trajectory flex_trajectory trajectory flex_trajectory.node
-        start_node slow_controller flex_slow_nn slow_controller flex_slow_nn.node
-        start_node fast_controller flex_fast_hinf fast_controller flex_fast_hinf.node
+        managed=(trajectory slow_controller fast_controller torque_summer)
+        remap=()
+        if [[ -n "$sensors" ]]; then  # on estimates: the state readers read the estimate
+            start_node state_estimator flex_estimator state_estimator flex_estimator.node
+            managed=(state_estimator "${managed[@]}")
+            remap=(-r joint_states:=state_estimate)
+        fi
+        start_node trajectory flex_trajectory trajectory flex_trajectory.node "${remap[@]}"
+        start_node slow_controller flex_slow_nn slow_controller flex_slow_nn.node "${remap[@]}"
+        start_node fast_controller flex_fast_hinf fast_controller flex_fast_hinf.node \
+            "${remap[@]}"
         start_node torque_summer flex_msgs_util torque_summer flex_msgs_util.summer_node
-        for n in trajectory slow_controller fast_controller torque_summer; do
+        for n in "${managed[@]}"; do
             wait_ready "$n" "$n" "unconfigured: autostart is false"
         done
         start_node lifecycle_manager flex_bringup lifecycle_manager \
@@ -408,7 +436,7 @@ case "$deployment" in
                 tail -n 3 "$logs/lifecycle_manager.log" >&2 || true
                 exit $(( manager_rc == 2 ? 2 : 1 ))
             fi
-            for n in trajectory slow_controller fast_controller torque_summer; do
+            for n in "${managed[@]}"; do
                 wait_ready "$n" "$n" "activated"
             done
             # Inputs that do not come from the plant, matched from the subscriber's side;

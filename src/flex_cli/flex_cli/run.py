@@ -124,6 +124,11 @@ def cmd_run(a) -> int:
                             f"{a.deployment}")
     elif a.source:
         raise UserError("--source: only with --plant external")
+    if a.allow_unobservable and not a.sensors:
+        raise UserError("--allow-unobservable: only with --sensors FILE")
+    if a.sensors and a.deployment == "chained":
+        raise UserError("--sensors: the chained deployment does not run the state "
+                        "estimator yet; expected --deployment separate or composed")
     if a.stamps == "clock" and a.mode != "realtime":
         raise UserError("--stamps clock (the simulator as a driver): expected --mode "
                         f"realtime, got {a.mode}")
@@ -142,7 +147,8 @@ def cmd_run(a) -> int:
             foxglove_host=None if foxglove is None else foxglove[1], figures=True,
             on_start=lambda d: note(a, f"flexarm run: {d}"), plant=a.plant,
             source=a.source or "", wait=a.wait, stamps=a.stamps, jitter=a.jitter,
-            drop_rate=a.drop_rate, repeat_rate=a.repeat_rate, theta0=a.theta0)
+            drop_rate=a.drop_rate, repeat_rate=a.repeat_rate, theta0=a.theta0,
+            sensors=a.sensors, allow_unobservable=a.allow_unobservable)
     except runner.RunError as exc:
         raise UserError(str(exc), exc.code) from None
     note(a, f"flexarm run: done in {time.monotonic() - t0:.1f} s")
@@ -212,6 +218,16 @@ def add_commands(sub) -> None:
                    help="--stamps clock: share of states published twice")
     g.add_argument("--theta0", type=theta_arg, default=None, metavar="T1,T2",
                    help="the simulator's initial link angles [rad] (default 0,0)")
+    g = p.add_argument_group("on estimates: what a real arm measures (docs/SENSORS.md)")
+    g.add_argument("--sensors", metavar="FILE", default=None,
+                   help="a sensor YAML (src/flex_plant_sim/config/sensors_*.yaml): the plant "
+                        "(or the --plant external driver) publishes the sensors, the state "
+                        "estimator estimates the state the controllers read; the metrics "
+                        "stay on the true state, summary.json's 'estimate' rates the "
+                        "estimate")
+    g.add_argument("--allow-unobservable", action="store_true",
+                   help="with --sensors: run even when the sensors cannot see the modes "
+                        "the controllers need (encoders only), on the model alone")
     add_foxglove_options(p, "every topic of the run, live,")
     add_common(p)
     p.set_defaults(func=cmd_run)
