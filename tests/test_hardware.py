@@ -6,7 +6,10 @@ arm's driver does: stamped with its ROS clock (wall time since the epoch), from 
 500 Hz timer, its joints in its own order, starting at rest at θ = [0.3, −0.2] rad, and
 applies the newest ``torque_cmd``. ``flexarm run --plant external --source arm_driver``
 then runs the paper motion from the measured posture, deactivates at the end (zero
-torque) and summarises the bag.
+torque) and summarises the bag. With ``sensors`` it also publishes what a real arm
+measures (docs/SENSORS.md: motor encoders of 4096 counts before gears of 100:1 and 50:1,
+base strain gauges, which read only noise on its rigid links) and ``--sensors FILE`` runs
+the stack on its estimates.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 FLEXARM = [str(ROOT / ".venv" / "bin" / "flexarm")]
+CONFIG = ROOT / "src" / "flex_plant_sim" / "config"
 
 DRIVER = textwrap.dedent('''
     """A minimal arm driver: rigid joints, wall-clock stamps, its own joint order."""
@@ -39,6 +43,12 @@ DRIVER = textwrap.dedent('''
 
     theta0 = [float(v) for v in sys.argv[1].split(",")]
     rate = float(sys.argv[2])
+    sensed = len(sys.argv) > 3 and sys.argv[3] == "sensors"
+    STEP = 2 * np.pi / (4096 * np.array([100.0, 50.0]))  # its motor encoders [rad]
+    GAUGE = np.array([1.2071e-6, 5.410e-7])  # its gauges' noise [strain]
+    SENSORS = ["link2_strain", "joint2_motor_encoder", "link1_strain",
+               "joint1_motor_encoder"]  # its own order
+    noise = np.random.default_rng(4)
     M = np.array([[0.19, 0.076], [0.076, 0.058]])  # its own rigid arm [kg m^2]
     B = 0.01  # viscous friction [N m s/rad]
     NAMES = ["joint2", "link2_mode2", "joint1_rotor", "link1_mode1", "joint1",
@@ -49,6 +59,7 @@ DRIVER = textwrap.dedent('''
     qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      history=HistoryPolicy.KEEP_LAST)
     pub = node.create_publisher(JointState, "joint_states", qos)
+    sensor_pub = node.create_publisher(JointState, "sensors", qos) if sensed else None
     theta, omega, u = np.array(theta0), np.zeros(2), np.zeros(2)
     state = {"last": None, "cmd_t": 0.0, "n": 0}
 
@@ -76,6 +87,18 @@ DRIVER = textwrap.dedent('''
         msg.velocity = [float(value.get(n, (0.0, 0.0))[1]) for n in NAMES]
         msg.effort = [float(u[0]) if n == "joint1_rotor" else float(u[1])
                       if n == "joint2_rotor" else 0.0 for n in NAMES]
+        if sensor_pub is not None:  # what it measures, stamped like the state
+            enc = STEP * np.round(theta / STEP)
+            strain = GAUGE * noise.standard_normal(2)
+            reading = {"joint1_motor_encoder": (enc[0], u[0]),
+                       "joint2_motor_encoder": (enc[1], u[1]),
+                       "link1_strain": (strain[0], 0.0), "link2_strain": (strain[1], 0.0)}
+            s = JointState()
+            s.header.stamp = msg.header.stamp
+            s.name = SENSORS
+            s.position = [float(reading[n][0]) for n in SENSORS]
+            s.effort = [float(reading[n][1]) for n in SENSORS]
+            sensor_pub.publish(s)
         pub.publish(msg)
 
     node.create_timer(1.0 / rate, tick, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -109,13 +132,13 @@ def domain():
         release_domain(dom)
 
 
-def _driver(tmp_path, domain, theta0=(0.3, -0.2), rate=500.0):
+def _driver(tmp_path, domain, theta0=(0.3, -0.2), rate=500.0, sensors=False):
     script = tmp_path / "arm_driver.py"
     script.write_text(DRIVER)
     log = open(tmp_path / "driver.log", "w")  # noqa: SIM115 - closed by the caller's kill
     return subprocess.Popen([sys.executable, str(script), ",".join(map(str, theta0)),
-                             str(rate)], env=_env(domain), stdout=log,
-                            stderr=subprocess.STDOUT)
+                             str(rate), *(["sensors"] if sensors else [])], env=_env(domain),
+                            stdout=log, stderr=subprocess.STDOUT)
 
 
 def _stop(proc):
@@ -174,6 +197,56 @@ def test_an_external_driver_is_controlled_from_where_its_arm_is(tmp_path, domain
         _stop(driver)
 
 
+#: The driver's sensors as a sensor file: the Quanser-like one without its 1 kHz rate (the
+#: driver runs at 500 Hz).
+DRIVER_SENSORS = """\
+sensors:
+  seed: 1
+  motor_encoders: {counts: 4096, gear: [100.0, 50.0]}
+  strain_gauges: {half_thickness: 7.673e-4, noise_fraction: 0.01,
+                  reference_strain: [1.2071e-4, 5.410e-5]}
+"""
+
+
+def test_an_external_driver_is_controlled_on_its_sensors(tmp_path, domain):
+    """--plant external --sensors FILE: the estimator reads the driver's sensors (its
+    source is the driver), the controllers read the estimate, the motion starts at the
+    estimated posture and is tracked (the driver's rigid links: q = 0, so only that the
+    chain runs and tracks is checked)."""
+    sensor_file = tmp_path / "driver_sensors.yaml"
+    sensor_file.write_text(DRIVER_SENSORS)
+    driver = _driver(tmp_path, domain, sensors=True)
+    try:
+        run_dir = tmp_path / "run"
+        r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "arm_driver",
+                            "--sensors", str(sensor_file), "--rate", "500", "--duration", "2",
+                            "--run-dir", str(run_dir), "--quiet", "--json"],
+                           env=_env(domain), capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+        summary = json.loads(r.stdout)
+        assert summary["outcome"] == "finished", summary["cause"]
+        assert summary["config"]["sensors"] == str(sensor_file)
+        params = (run_dir / "params.yaml").read_text()
+        assert "source.sensors: 'arm_driver'" in params
+        assert params.count("source.joint_states: 'state_estimator'") == 3
+        from flex_analysis.recording import bag_to_samples
+
+        s = bag_to_samples(run_dir / "bag")
+        answered = np.isfinite(s.theta_d[:, 0])
+        assert answered.sum() >= 100, answered.sum()
+        assert np.isfinite(s.x_hat[answered]).all()
+        # the motion starts at the estimated posture: the driver's, to its encoders' step
+        np.testing.assert_array_equal(s.theta_d[0], s.x_hat[0, :2])
+        np.testing.assert_allclose(s.x_hat[0, :2], [0.3, -0.2], atol=2e-3)
+        moved = abs(s.theta_d[answered][-1] - s.theta_d[0])
+        assert moved.max() > 0.05
+        e = (s.theta_d - s.x[:, :2])[answered]  # on the driver's own (true) angles
+        assert np.sqrt(np.mean(e**2, axis=0)).max() < 0.1 * moved.max() + 5e-3
+        assert summary["estimate"]["observability"] == "ok"
+    finally:
+        _stop(driver)
+
+
 def test_no_driver_exits_4_naming_it(tmp_path, domain):
     t0 = time.monotonic()
     r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "arm_driver",
@@ -194,6 +267,14 @@ def test_no_driver_exits_4_naming_it(tmp_path, domain):
     (["--stamps", "clock"], "expected --mode realtime"),
     (["--theta0", "0.3"], "expected two link angles"),
     (["--jitter", "2"], "expected a fraction in [0, 0.9]"),
+    (["--allow-unobservable"], "only with --sensors FILE"),
+    (["--sensors", "/no/such.yaml"], "sensor file '/no/such.yaml': no such file"),
+    (["--sensors", str(CONFIG / "sensors_encoders_only.yaml")],
+     "cannot see what the controllers need"),
+    (["--sensors", str(CONFIG / "sensors_quanser_2dsfl.yaml"), "--rate", "500"],
+     "sample_rate: expected 500 Hz"),
+    (["--sensors", str(CONFIG / "sensors_quanser_2dsfl.yaml"), "--deployment", "chained"],
+     "the chained deployment does not run the state estimator yet"),
 ])
 def test_bad_hardware_options_are_one_line(tmp_path, args, text):
     r = subprocess.run([*FLEXARM, "run", *args, "--run-dir", str(tmp_path / "run")],

@@ -28,7 +28,8 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
     each state (NaN where missing), ``x`` stays the true state of ``joint_states``. A bag
     with estimates but no ``joint_states`` (an external arm whose driver publishes only
     its sensors) has no true state: its rows are the estimate's stamps, ``x`` is the
-    estimate too and ``meta['x_is_estimate']`` says so.
+    estimate too and ``meta['x_is_estimate']`` says so. ``meta['estimator']`` holds the
+    estimator's last diagnostics (what it could see, its residual, its counters).
     """
     from flex_msgs_util.bag import BagReader
     from flex_msgs_util.msgs import stamp_to_ns, unpack_by_name
@@ -43,7 +44,7 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
                           *torque_topics) if t in present]
     states, applied, refs, torques = {}, {}, {}, {t: {} for t in torque_topics}
     estimates, est_applied = {}, {}
-    modes, last_plant, last_manager = None, None, None
+    modes, last_plant, last_manager, last_estimator = None, None, None, None
     for name, msg, _ in reader.decoded_messages(wanted):
         if name == "/diagnostics":
             for st in msg.status:
@@ -51,6 +52,8 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
                     last_plant = st
                 elif st.name == "lifecycle_manager" and st.message.startswith("external"):
                     last_manager = st  # an external arm's run: the manager's account
+                elif st.name == "state_estimator":
+                    last_estimator = st
             continue
         stamp = stamp_to_ns(msg.header.stamp)
         if name in ("/joint_states", "/state_estimate"):
@@ -112,4 +115,7 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
                              cause=cause, t_event_s=t_event,
                              meta={"source": str(bag_dir), "plant": values,
                                    "undecodable": reader.undecodable,
-                                   **({"x_is_estimate": True} if x_is_estimate else {})})
+                                   **({"x_is_estimate": True} if x_is_estimate else {}),
+                                   **({"estimator": {kv.key: kv.value
+                                                     for kv in last_estimator.values}}
+                                      if last_estimator is not None else {})})

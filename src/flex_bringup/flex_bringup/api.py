@@ -270,7 +270,8 @@ def run_stack(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: str = 
                           control_period=control_period or 1e-3,
                           allow_unobservable=allow_unobservable)
         except ValueError as exc:  # SensorError, UnobservableError: one line
-            raise RunInputError(f"--sensors: {exc}") from None
+            text = str(exc).replace("or allow_unobservable to", "or --allow-unobservable to")
+            raise RunInputError(f"--sensors: {text}") from None
     if foxglove is not None:
         check_endpoint(foxglove_host or DEFAULT_HOST, foxglove, port_field="foxglove",
                        host_field="foxglove_host")

@@ -175,12 +175,22 @@ def domain_of(run_dir) -> int | None:
     return None
 
 
+def _number(text):
+    """A diagnostics value as a number (None when absent or not a number)."""
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        return None
+
+
 def run_summary(samples, config: dict, run_dir, figures: list) -> dict:
     """The ``summary.json`` of a run (schema :data:`SUMMARY_SCHEMA`, docs/RUNNING.md).
 
     ``metrics`` are taken on the true state (``x``: the plant's ``joint_states``), also on
     estimates; there ``estimate`` says how well the estimate the controllers read followed
-    it (:func:`flex_analysis.metrics.estimate_metrics`; absent without estimates).
+    it (:func:`flex_analysis.metrics.estimate_metrics`) and what the estimator said of
+    itself in its last diagnostics (``observability``: ``ok`` or what it could not see,
+    ``residual_rms``, ``gaps``, ...); absent without estimates.
     """
     from flex_analysis.compare import metrics, to_jsonable
     from flex_analysis.metrics import estimate_metrics
@@ -189,6 +199,11 @@ def run_summary(samples, config: dict, run_dir, figures: list) -> dict:
     m = metrics(samples) if len(samples) else {}
     extra = {}
     est = estimate_metrics(samples) if len(samples) else {}
+    diag = samples.meta.get("estimator")
+    if diag:  # what the estimator said of itself (recorded in its last diagnostics)
+        est = {**est, "observability": diag.get("observability", ""),
+               **{k: _number(diag.get(k)) for k in ("residual_rms", "residual_max", "gaps",
+                                                    "intervals_out_of_band", "restarts")}}
     if est:
         extra["estimate"] = est
     if samples.meta.get("x_is_estimate"):

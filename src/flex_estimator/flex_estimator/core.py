@@ -388,9 +388,9 @@ class StateEstimator:
         clamped to it).
     max_gap : int
         Longest gap between samples [periods] with a gain of its own (:attr:`K_gap`; a
-        longer gap uses the longest's). Each period above 1 costs 13 Riccati solutions at
-        construction (about 0.1 s on 2 cores); 1: the one-period gain for every gap (no
-        samples are lost in lockstep).
+        longer gap uses the longest's). Each period above 1 costs a Riccati solution per
+        design point at construction (about 0.1 s on 2 cores); 1: the one-period gain for
+        every gap (no samples are lost in lockstep).
 
     Attributes
     ----------
@@ -412,6 +412,9 @@ class StateEstimator:
         Model and torque input at each interval and grid point (``A_dt[j]`` at ``dts[j]``).
     K_gap : ndarray (max_gap + 1, g, nz, ny)
         Gain of a sample m periods after the previous one (``K_gap[1]`` is ``K``).
+    max_gap : int
+        The longest gap with a gain of its own (``max_gap`` as asked, or less:
+        :attr:`gap_limit` says why).
     """
 
     #: Spacing of the interval table [control periods].
@@ -553,36 +556,44 @@ class StateEstimator:
     def _gap_gains(self, max_gap):
         """K_gap[m]: the steady-state Kalman gain of the arm sampled every m periods
         (m − 1 samples lost: the model A^m, the process noise Σ_k A^k Q A^kᵀ over the gap;
-        ``solve_discrete_are``), m = 2 .. ``max_gap``; K_gap[0] = K_gap[1] = K. Stable by
-        construction, checked: (I − K_m C) A^m (a gap of m repeated for ever). The
-        one-period gain is not: a filter that gets every 6th sample with it diverges."""
+        ``solve_discrete_are``), m = 2 .. ``max_gap``; K_gap[0] = K_gap[1] = K. Checked
+        stable: (I − K_m C) A^m (a gap of m repeated for ever). The table ends before the
+        first gap without such a gain at every design point (a gap so long that a mode
+        aliases; :attr:`max_gap` is then smaller than asked). The one-period gain is no
+        substitute: a filter that gets every 6th sample with it diverges."""
         g, nz, nx, ny = len(self.grid), self.nz, self.nx, self.ny
         Kg = np.empty((max_gap + 1, g, nz, ny))
         Kg[0], Kg[1] = self.K, self.K
         eye = np.eye(nz)
         R = self.sensors.R
+        top = max_gap
+        self.gap_limit = ""  # why the table ends before max_gap ('' when it does not)
         for i in range(g):
             A, Q = self.A[i], self._Q[i]
             Ca = np.hstack([self.C[i], np.zeros((ny, nz - nx))])
             Am, Qm = A.copy(), Q.copy()
-            for m in range(2, max_gap + 1):
+            for m in range(2, top + 1):
                 Am = A @ Am
                 Qm = A @ Qm @ A.T + Q
+                Qm = 0.5 * (Qm + Qm.T)  # symmetric to rounding (the solver checks)
+                why = ""
                 try:
                     P = solve_discrete_are(Am.T, Ca.T, Qm, R)
+                    S = Ca @ P @ Ca.T + R
+                    K = np.linalg.solve(S, Ca @ P).T
+                    rho = float(np.abs(np.linalg.eigvals((eye - K @ Ca) @ Am)).max())
+                    if not (np.all(np.isfinite(K)) and rho < 1.0):
+                        why = f"spectral radius {rho:.6f}"
                 except (ValueError, np.linalg.LinAlgError) as exc:
-                    raise EstimatorError(f"max_gap: no Kalman gain for a gap of {m} periods "
-                                         f"at θ2 = {self.grid[i]:.3f} rad ({exc}); use a "
-                                         "smaller max_gap") from None
-                S = Ca @ P @ Ca.T + R
-                K = np.linalg.solve(S, Ca @ P).T
-                rho = float(np.abs(np.linalg.eigvals((eye - K @ Ca) @ Am)).max())
-                if not (np.all(np.isfinite(K)) and rho < 1.0):
-                    raise EstimatorError(f"max_gap: no stable gain for a gap of {m} periods "
-                                         f"at θ2 = {self.grid[i]:.3f} rad (spectral radius "
-                                         f"{rho:.6f}); use a smaller max_gap")
+                    why = " ".join(str(exc).split())
+                if why:
+                    top = m - 1
+                    self.gap_limit = (f"no stable gain for a gap of {m} periods at θ2 = "
+                                      f"{self.grid[i]:.3f} rad ({why})")
+                    break
                 Kg[m, i] = K
-        self.K_gap = np.ascontiguousarray(Kg)
+        self.max_gap = top
+        self.K_gap = np.ascontiguousarray(Kg[:top + 1])
 
     # -------------------------------------------------------------------------- running
     def reset(self, x0=None) -> None:

@@ -115,6 +115,9 @@ class StateEstimatorNode(PairingNode):
                                         allow_unobservable=self.p("allow_unobservable"),
                                         max_gap=int(max_gap))
         est = self.estimator
+        if est.gap_limit:
+            self.get_logger().warning(f"max_gap: gains up to a gap of {est.max_gap} periods "
+                                      f"only ({est.gap_limit})")
         self.names = list(est.sensors.names)
         self.ny = est.ny
         self.lost = est.observability.message()
