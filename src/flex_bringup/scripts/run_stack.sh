@@ -81,7 +81,7 @@ set -euo pipefail
 
 log() { printf 'run_stack: %s\n' "$*" >&2; }
 die() { log "error: $*"; exit 2; }
-usage() { sed -n '2,10p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; }
+usage() { sed -n '2,13p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//' >&2; }
 
 find_root() {
     if [[ -n "${FLEXARM_ROOT:-}" ]]; then printf '%s' "$FLEXARM_ROOT"; return; fi

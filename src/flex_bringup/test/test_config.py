@@ -113,3 +113,61 @@ def test_a_runs_parameters_load_into_every_node(ros_context):
         specs = {s.name for s in classes[name].param_specs()} | {"use_sim_time"}
         assert set(ov[name]) <= specs, (name, set(ov[name]) - specs)
     assert ov["plant"]["duration"] == 2.0 and "duration" in plant_specs
+
+
+QUANSER = str(ROOT / "src" / "flex_plant_sim" / "config" / "sensors_quanser_2dsfl.yaml")
+
+
+@pytest.mark.parametrize("deployment", ["separate", "composed"])
+def test_a_run_on_estimates_wires_the_estimator_between_the_sensors_and_the_controllers(
+        deployment):
+    """The plant publishes the sensors and waits for their reader, not for readers of its
+    joint_states; the estimator reads them; the three state readers take the estimate;
+    the separate deployment's manager sequences the estimator too."""
+    from flex_msgs_util.names import ESTIMATOR
+
+    ov = run_overrides("snhc", deployment=deployment, sensors=QUANSER,
+                       allow_unobservable=True)
+    assert ov["plant"]["sensors_file"] == QUANSER and ov["plant"]["min_state_subscribers"] == 0
+    est = ov[ESTIMATOR]
+    assert est["sensors_file"] == QUANSER and est["allow_unobservable"] is True
+    assert est["arm_params_file"] == ov["slow_controller"]["arm_params_file"]
+    for node in ("trajectory", "slow_controller", "fast_controller"):
+        assert ov[node]["source.joint_states"] == ESTIMATOR
+    if deployment == "separate":
+        assert est["autostart"] is False
+        assert ESTIMATOR in ov["lifecycle_manager"]["node_names"]
+    else:
+        assert "autostart" not in est and "lifecycle_manager" not in ov
+    plain = run_overrides("snhc", deployment=deployment)
+    assert ESTIMATOR not in plain and "sensors_file" not in plain["plant"]
+    assert "source.joint_states" not in plain["trajectory"]
+
+
+def test_an_external_arm_on_estimates_reads_the_drivers_sensors():
+    from flex_msgs_util.names import ESTIMATOR
+
+    ov = run_overrides("snhc", mode="realtime", plant="external", source="arm_driver",
+                       sensors=QUANSER)
+    assert "plant" not in ov
+    assert ov[ESTIMATOR]["source.sensors"] == "arm_driver"
+    assert ov["slow_controller"]["source.joint_states"] == ESTIMATOR
+    assert ov["lifecycle_manager"]["state_topic"] == "sensors"
+    with pytest.raises(ValueError, match="chained deployment does not run the state"):
+        run_overrides("snhc", deployment="chained", sensors=QUANSER)
+
+
+def test_a_sensor_file_is_checked_before_the_run(tmp_path):
+    from flex_bringup.config import check_sensors
+
+    assert check_sensors(QUANSER).ok
+    with pytest.raises(ValueError, match=r"cannot see what the controllers need"):
+        check_sensors(QUANSER.replace("quanser_2dsfl", "encoders_only"))
+    assert not check_sensors(QUANSER.replace("quanser_2dsfl", "encoders_only"),
+                             allow_unobservable=True).ok
+    bad = tmp_path / "no_motor.yaml"
+    bad.write_text("motor_encoders: {enabled: false}\nlink_encoders: {counts: 4096}\n")
+    with pytest.raises(ValueError, match=r"motor_encoders.enabled: expected true"):
+        check_sensors(str(bad))
+    with pytest.raises(ValueError, match=r"sample_rate: expected 500 Hz"):
+        check_sensors(QUANSER, control_period=0.002)
