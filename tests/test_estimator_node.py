@@ -203,3 +203,27 @@ def test_the_executable_alone_refuses_in_one_line_with_exit_2(params, text):
     errors = [line for line in (r.stdout + r.stderr).splitlines() if "[ERROR]" in line]
     assert len(errors) == 1 and text in errors[0], errors
     assert "Traceback" not in r.stderr
+
+
+def test_the_chained_mode_subscribes_nothing_and_packs_what_a_loop_computed(ros_context):
+    """chained=True: the loop steps the filter itself (the node's core or its kernel), the
+    publisher side packs: the same bytes as the node's own answer."""
+    from flex_estimator.kernels import estimator_step
+    from flex_plant_sim.interface import StatePacker
+
+    node = StateEstimatorNode(context=ros_context, chained=True, parameter_overrides=_params(
+        sensors_file=str(QUANSER)))
+    try:
+        assert node.configured and not node._inputs  # no subscription
+        est = node.estimator
+        y, u = _samples(2)[0][1]  # the torque of the pulse
+        assert u.any()
+        est.reset(est.initial_state(y))
+        out = np.empty(est.nz)
+        estimator_step(*est.kernel_arrays(), est.z, y, u, False, out)
+        x_hat = out[:est.nx]
+        packed = node.pack(5 * PERIOD_NS, x_hat, u)
+        assert packed == StatePacker(2, ArmModel().params.k_s).encode(x_hat, u, 5 * PERIOD_NS)
+        assert node.pack(5 * PERIOD_NS, x_hat) != packed  # default torque 0 in the rotors
+    finally:
+        node.destroy_node()
