@@ -242,3 +242,179 @@ def test_a_weak_gauge_is_refused():
     with pytest.raises(UnobservableError, match=r"link 1's quasi-static deflection \(its "
                                                 r"signal is 0\.\d+ σ"):
         StateEstimator(ArmModel(), cfg, DT)
+
+
+# ------------------------------------------------------------------------------ intervals
+def simulate_jitter(sensor_file, jitter, measured, duration=3.0, seed=3):
+    """The plant under :func:`pulses`, stepped over jittered intervals h_k = DT (1 + U(-j,
+    j)) (a driver's timer); the estimator predicts over the measured interval
+    (``measured``) or always over one period. Returns true and estimated states."""
+    model = ArmModel()
+    sim = Simulator(model)
+    sim.reset()
+    cfg = load_sensors(sensor_file)
+    sensors = SensorModel(model, cfg)
+    rng, jr = sensors.rng(), np.random.default_rng(seed)
+    est = StateEstimator(model, cfg, DT)
+    X, E = [], []
+    u, h, t = np.zeros(2), None, 0.0
+    while t < duration:
+        y = sensors.measure(sim.x, u, rng)
+        E.append(est.step(y, u, dt=h if measured else None))
+        X.append(sim.x.copy())
+        u = pulses(t)
+        h = DT * (1.0 + jr.uniform(-jitter, jitter))
+        sim.step(u, h)
+        t += h
+    return np.array(X), np.array(E), model
+
+
+def test_the_measured_interval_keeps_the_estimate_under_jitter():
+    """±30 % period jitter: predicting over one period puts the timing error into the
+    rates (the link rates several times worse than without jitter); over the measured
+    interval the estimate is as good as without jitter (within 20 %)."""
+    X0, E0, model = simulate_jitter(QUANSER, 0.0, False)
+    Xf, Ef, _ = simulate_jitter(QUANSER, 0.3, False)
+    Xm, Em, _ = simulate_jitter(QUANSER, 0.3, True)
+    td, q = model.slices["theta_dot"], model.slices["q"]
+
+    def err(X, E, s):
+        return rms(E[:, s] - X[:, s]) / rms(X[:, s])
+
+    base, fixed, measured = err(X0, E0, td), err(Xf, Ef, td), err(Xm, Em, td)
+    assert np.all(fixed > 3 * base), (fixed, base)
+    assert np.all(measured < 1.2 * base), (measured, base)
+    first = [0, model.m]
+    assert np.all(err(Xm, Em, q)[first] < 1.2 * err(X0, E0, q)[first] + 1e-3)
+
+
+def test_an_interval_of_one_period_is_the_one_period_step():
+    model = ArmModel()
+    cfg = load_sensors(BOTH)
+    a, b = StateEstimator(model, cfg, DT), StateEstimator(model, cfg, DT)
+    sensors = SensorModel(model, cfg)
+    rng = sensors.rng()
+    x = np.zeros(model.nx)
+    x[model.slices["theta_dot"]] = [0.3, -0.1]
+    for _ in range(20):
+        y = sensors.measure(x, np.array([0.1, 0.0]), rng)
+        assert np.array_equal(a.step(y, [0.1, 0.0]), b.step(y, [0.1, 0.0], dt=DT))
+    # ... and the interval table at one period holds the one-period model
+    j = int(np.argmin(np.abs(a.dts - DT)))
+    assert abs(a.dts[j] - DT) < 1e-15
+    np.testing.assert_allclose(a.A_dt[j], a.A, rtol=0, atol=1e-12)
+
+
+def test_intervals_are_bounded_to_the_band_and_gaps_predicted_in_steps():
+    model = ArmModel()
+    cfg = load_sensors(QUANSER)
+    est = StateEstimator(model, cfg, DT)
+    assert est.interval_steps(1.3 * DT) == (1.3 * DT, 1)
+    assert est.interval_steps(0.1 * DT) == (0.5 * DT, 1)  # the band's lower edge
+    h, n = est.interval_steps(10 * DT)
+    assert n == 5 and abs(h - 2 * DT) < 1e-15
+    h, n = est.interval_steps(7 * DT)
+    assert n == 4 and abs(h - 1.75 * DT) < 1e-15
+    assert est.interval_steps(1000 * DT) == (2 * DT, est.MAX_PREDICTIONS)
+    y = SensorModel(model, cfg).ideal(np.zeros(model.nx), np.zeros(2))
+    est.step(y, [0.0, 0.0])
+    with pytest.raises(EstimatorError, match=r"dt: expected an interval > 0"):
+        est.step(y, [0.0, 0.0], dt=-1e-3)
+    with pytest.raises(EstimatorError, match=r"dt_band: expected \(lo, hi\)"):
+        StateEstimator(model, cfg, DT, dt_band=(1.5, 2.0))
+
+
+def test_lost_samples_are_predicted_over_the_whole_gap():
+    """Only every 6th sample arrives (a subscriber that fell behind): predicted over the
+    6 periods and corrected with the gain of a 6-period gap, the first modal coordinates
+    stay within 2x of the error with every sample; with the one-period gain the filter
+    diverges (its error map over a 6-period gap is unstable)."""
+    model = ArmModel()
+    sim = Simulator(model)
+    sim.reset()
+    cfg = load_sensors(QUANSER)
+    sensors = SensorModel(model, cfg)
+    rng = sensors.rng()
+    every = StateEstimator(model, cfg, DT)
+    gap = StateEstimator(model, cfg, DT, max_gap=6)
+    one = StateEstimator(model, cfg, DT)
+    X, E_all, E_gap, E_one = [], [], [], []
+    u = np.zeros(2)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for k in range(3000):
+            y = sensors.measure(sim.x, u, rng)
+            E_all.append(every.step(y, u))
+            if k % 6 == 0:
+                X.append(sim.x.copy())
+                dt = None if k == 0 else 6 * DT
+                E_gap.append(gap.step(y, u, dt=dt))
+                E_one.append(one.z[:one.nx].copy() if not np.all(np.isfinite(one.z))
+                             else one.step(y, u, dt=dt))
+            u = pulses(k * DT)
+            sim.step(u, DT)
+    X, E_gap, E_one = np.array(X), np.array(E_gap), np.array(E_one)
+    E_all = np.array(E_all)[::6]
+    q = model.slices["q"]
+    first = [0, model.m]
+
+    def err(E):
+        return (rms(E[:, q] - X[:, q]) / rms(X[:, q]))[first]
+
+    assert np.all(err(E_gap) < 2 * err(E_all) + 2e-3), (err(E_gap), err(E_all))
+    assert not np.all(err(E_one) < 1.0), err(E_one)  # NaN or far off: diverged
+    assert np.array_equal(gap.K_gap[1], gap.K) and gap.K_gap.shape[0] == 7
+
+
+def test_gap_gains_are_stable_for_every_gap():
+    est = StateEstimator(ArmModel(), load_sensors(BOTH), DT, max_gap=4)
+    for m in range(1, 5):
+        for i in range(len(est.grid)):
+            Ca = np.hstack([est.C[i], np.zeros((est.ny, est.nz - est.nx))])
+            Am = np.linalg.matrix_power(est.A[i], m)
+            rho = np.abs(np.linalg.eigvals((np.eye(est.nz) - est.K_gap[m, i] @ Ca) @ Am))
+            assert rho.max() < 1.0
+    assert est.gap_periods(3.4 * DT) == 3 and est.gap_periods(40 * DT) == 4
+    with pytest.raises(EstimatorError, match=r"max_gap: expected an integer in \[1, 25\]"):
+        StateEstimator(ArmModel(), load_sensors(BOTH), DT, max_gap=0)
+
+
+@pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+def test_interval_kernel_equals_the_numpy_reference():
+    X, _, model = simulate_jitter(BOTH, 0.3, True, duration=0.5)
+    cfg = load_sensors(BOTH)
+    compiled = StateEstimator(model, cfg, DT, compiled=True, max_gap=6)
+    reference = StateEstimator(model, cfg, DT, compiled=False, max_gap=6)
+    sensors = SensorModel(model, cfg)
+    rng, jr = sensors.rng(), np.random.default_rng(5)
+    worst = 0.0
+    for x in X:
+        y = sensors.measure(x, np.array([0.05, -0.02]), rng)
+        h = DT * (1.0 + jr.uniform(-0.6, 5.0))  # inside and beyond the band
+        compiled.step(y, [0.05, -0.02], dt=h)
+        reference.step(y, [0.05, -0.02], dt=h)
+        worst = max(worst, float(np.abs(compiled.z - reference.z).max()
+                                 / max(np.abs(reference.z).max(), 1e-12)))
+    assert worst < 1e-10, worst
+
+
+# ------------------------------------------------------------------------------ start
+@pytest.mark.parametrize("path", [QUANSER, BOTH])
+def test_the_start_is_the_posture_the_encoders_read(path):
+    """At rest at θ = [0.3, −0.2] rad: the first estimate is there (within the encoders'
+    step), q and the rates zero; without link encoders θ = α."""
+    model = ArmModel()
+    cfg = load_sensors(path)
+    sensors = SensorModel(model, cfg)
+    x = np.zeros(model.nx)
+    sl = model.slices
+    x[sl["theta"]] = x[sl["alpha"]] = [0.3, -0.2]
+    y = sensors.measure(x, np.zeros(2), sensors.rng())
+    est = StateEstimator(model, cfg, DT)
+    x0 = est.initial_state(y)
+    step = 2 * np.pi / 4096  # the coarsest encoder (the link side of the both-sides file)
+    np.testing.assert_allclose(x0[sl["theta"]], [0.3, -0.2], atol=step)
+    np.testing.assert_allclose(x0[sl["alpha"]], [0.3, -0.2], atol=2 * np.pi / 4096 / 50)
+    assert not x0[sl["q"]].any() and not x0[model.nx // 2:].any()
+    est.reset(x0)
+    first = est.step(y, np.zeros(2))
+    np.testing.assert_allclose(first[sl["theta"]], [0.3, -0.2], atol=step)
