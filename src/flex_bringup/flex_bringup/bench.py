@@ -29,6 +29,19 @@ asserts a timing. The JSON (``--json``) has exactly these measurement keys::
                                          CPU of every stack process per control period, and
                                          the floor of the run's message pattern (publishes x
                                          raw publish floor + receives x raw receive floor)
+    realtime.separate.<rate_hz>.{floor_at_rate_ms, steps_per_s,
+                                 cpu_per_period_ms_by_process.<process>,
+                                 cpu_ms_per_s_by_process.<process>}
+                                         the same pattern at a floor measured at the run's
+                                         rate (a message costs more after a longer sleep);
+                                         steps per wall second; the CPU per period and per
+                                         wall second of each process (plant, trajectory,
+                                         slow_controller, fast_controller, torque_summer,
+                                         recorder)
+    cpu_fit.separate.<lo>_<hi>.<process or total>.{per_period_ms, constant_ms_per_s}
+                                         per process, CPU per wall second fitted as a part
+                                         per period plus a constant, through the runs at
+                                         two adjacent rates (flex_bringup.bench_cpu.fit_cpu)
 
 plus ``machine`` (cores, load, kernel, python, date) and ``spread`` (the same tree with
 ``[min, max]`` over the runs). ``on_time``: the share of periods stepped with the command
@@ -357,7 +370,8 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
                 if d == "separate":  # the same run, with the CPU of its processes (and
                     # the floor measured next to it: the machine's load moves it)
                     s = bench_separate_cpu(r, 2.0 if quick else 5.0, workdir,
-                                           floor_n=500 if quick else 1000)
+                                           floor_n=500 if quick else 1000,
+                                           floor_at_rate=True)
                     real[d][r].append({**_realtime_leaf(s), **cpu_leaf(s)})
                 else:
                     s = bench_stack(d, "realtime", r, 2.0 if quick else 5.0, True, workdir)
@@ -383,9 +397,39 @@ def run_benchmarks(quick: bool = False, runs: int | None = None, progress: bool 
         for r in rates[d]:
             res["realtime"][d][str(r)], spread["realtime"][d][str(r)] = _median_tree(
                 real[d][r])
+    if "separate" in real:
+        res["cpu_fit"], spread["cpu_fit"] = separate_cpu_fit(real["separate"])
     res["spread"] = spread
     res["runs"] = runs
     return res
+
+
+def separate_cpu_fit(runs_by_rate: dict) -> tuple[dict, dict]:
+    """The per-process fit of the separate runs (``cpu_fit.separate``) and its spread.
+
+    Parameters
+    ----------
+    runs_by_rate : dict
+        rate [Hz] -> list of run leaves (:func:`flex_bringup.bench_cpu.cpu_leaf` keys).
+
+    Returns
+    -------
+    fit, spread : dict
+        ``{"separate": {"<lo>_<hi>": {process: {per_period_ms, constant_ms_per_s}}}}``
+        for each pair of adjacent rates, fitted through every run of the two rates; the
+        spread is ``[min, max]`` of the same fit through the i-th run of each rate.
+    """
+    from .bench_cpu import fit_cpu
+
+    rates = sorted(runs_by_rate, key=float)
+    fit, spr = {}, {}
+    for lo, hi in zip(rates, rates[1:], strict=False):
+        key = f"{int(float(lo))}_{int(float(hi))}"
+        fit[key] = fit_cpu([*runs_by_rate[lo], *runs_by_rate[hi]])
+        rounds = [fit_cpu([a, b])
+                  for a, b in zip(runs_by_rate[lo], runs_by_rate[hi], strict=False)]
+        spr[key] = _median_tree(rounds)[1] if rounds else {}
+    return {"separate": fit}, {"separate": spr}
 
 
 def _f(v, fmt="{:.3g}"):
@@ -424,16 +468,48 @@ def format_results(res: dict) -> str:
                      f"{_f(v['rtf'])} | {_f(sp['lockstep'][d]['rtf'][0])}"
                      f"-{_f(sp['lockstep'][d]['rtf'][1])} |")
     lines += ["", "| realtime | rate [Hz] | on_time | within_two | latency p50 / p99 / max "
-              "[ms] | rtf | overruns | bag complete | CPU / floor per period [ms] |",
+              "[ms] | rtf | overruns | bag complete | CPU / floor (floor at the run's rate) "
+              "per period [ms] |",
               "|---|---|---|---|---|---|---|---|---|"]
     for d, rates in res["realtime"].items():
         for r, v in rates.items():
             lat = v["latency_ms"]
             cpu = (f"{_f(v['cpu_per_period_ms'])} / {_f(v['floor_ms'])}"
+                   f" ({_f(v.get('floor_at_rate_ms', math.nan))} at rate)"
                    if "cpu_per_period_ms" in v else "-")
             lines.append(f"| {d} | {r} | {_f(v['on_time'], '{:.4f}')} | "
                          f"{_f(v['within_two'], '{:.4f}')} | {_f(lat['p50'])} / "
                          f"{_f(lat['p99'])} / {_f(lat['max'])} | {_f(v['rtf'], '{:.4f}')} | "
                          f"{_f(v['overruns'], '{:.0f}')} | "
                          f"{_f(v.get('bag_complete', math.nan), '{:.4f}')} | {cpu} |")
+    lines += _format_process_cpu(res)
     return "\n".join(lines)
+
+
+def _format_process_cpu(res: dict) -> list:
+    """The separate deployment's CPU per process: per wall second at each rate, and the fit
+    of a part per period plus a constant."""
+    sep = res.get("realtime", {}).get("separate") or {}
+    fits = res.get("cpu_fit", {}).get("separate") or {}
+    if not sep:
+        return []
+    procs = list(next(iter(sep.values())).get("cpu_ms_per_s_by_process", {}))
+    if not procs:
+        return []
+    head = " | ".join(f"{r} Hz [ms/s]" for r in sep)
+    fit_head = " | ".join(f"{k.replace('_', '/')} Hz: per period [ms] / constant [ms/s]"
+                          for k in fits)
+    lines = ["", f"| separate: CPU per process | {head} | {fit_head} |",
+             "|---|" + "---|" * (len(sep) + len(fits))]
+    for p in [*procs, "total"]:
+        cells = []
+        for v in sep.values():
+            by = v.get("cpu_ms_per_s_by_process", {})
+            cells.append(_f(sum(by.values()) if p == "total" else by.get(p, math.nan),
+                            "{:.0f}"))
+        for f in fits.values():
+            e = f.get(p, {})
+            cells.append(f"{_f(e.get('per_period_ms', math.nan), '{:.3f}')} / "
+                         f"{_f(e.get('constant_ms_per_s', math.nan), '{:.0f}')}")
+        lines.append(f"| {p} | " + " | ".join(cells) + " |")
+    return lines

@@ -17,7 +17,17 @@ Two measurements, both on the running machine (nothing here is a bound or a pass
   receive floor; the pattern is read from the bag's per-topic counts and the graph's
   subscriber counts, recorder included, see :func:`message_pattern`). The floor is
   measured right before the run: on a machine shared with other work it moves by up to 2x
-  within minutes.
+  within minutes. Beside it ``floor_at_rate_ms``: the same pattern at a floor measured at
+  the run's own rate. A message costs more the longer its process slept before it (the
+  caches are cold after a sleep on a shared machine: measured 2-3x more at 250 Hz than at
+  1 kHz, docs/PERFORMANCE-separate.md), so the 1 kHz floor understates a 250 Hz run.
+  Per process: ``cpu_per_period_ms_by_process`` and ``cpu_ms_per_s_by_process`` (CPU per
+  wall second of the window), with ``steps_per_s`` (steps per wall second).
+* :func:`fit_cpu` -- a part per period and a per-second constant per process, fitted to
+  the runs at two (or more) rates: ``cpu_ms_per_s = per_period_ms * steps_per_s +
+  constant_ms_per_s``. A timer, a polling loop or protocol traffic that runs by the second
+  shows as a constant; so does a per-message cost that falls with the rate (cold caches),
+  which is why the constant is read beside the floor at the run's rate.
 """
 
 from __future__ import annotations
@@ -36,8 +46,13 @@ import numpy as np
 
 from flex_msgs_util.names import DEFAULT_GAINS
 
-__all__ = ["FLOOR_JOINTS", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
-           "bench_transport_floor", "cpu_leaf", "floor_ms", "message_pattern", "proc_cpu_s"]
+__all__ = ["FLOOR_JOINTS", "PROCESSES", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
+           "bench_transport_floor", "cpu_leaf", "fit_cpu", "floor_ms", "message_pattern",
+           "proc_cpu_s"]
+
+#: The processes of the separate deployment, as the run script names them in pids.txt.
+PROCESSES = ("plant", "trajectory", "slow_controller", "fast_controller", "torque_summer",
+             "recorder")
 
 #: Joints of the floor's JointState (as the design note's measurement).
 FLOOR_JOINTS = 10
@@ -378,7 +393,8 @@ def _bag_topic_counts(bag_dir: Path) -> dict:
 
 def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | None = None,
                        *, controller: str = "snhc", record: bool = True,
-                       mode: str = "realtime", floor_n: int = 1000) -> dict:
+                       mode: str = "realtime", floor_n: int = 1000,
+                       floor_at_rate: dict | bool | None = None) -> dict:
     """A real-time run of the separate deployment with its CPU per period and its floor.
 
     Parameters
@@ -395,6 +411,10 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
         2x within minutes, so the bound is best taken next to the run it bounds.
     floor_n : int
         Messages of that adjacent floor measurement.
+    floor_at_rate : dict or bool, optional
+        The floor at the run's rate (:func:`bench_transport_floor` with ``rate_hz``):
+        given, or True to measure it right before the run (``floor_n`` messages each);
+        None or False: ``floor_at_rate_ms`` is NaN.
     controller : {'snhc', 'sclc'}
     record : bool
         Recorder on (its process counts like every other).
@@ -406,15 +426,19 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     -------
     dict
         The plant's run statistics (``plant_summary.json``) plus ``cpu_per_period_ms``,
-        ``cpu_ms_per_process`` (per period), ``floor_ms``, ``floor`` (the transport floor
-        it was computed with) and ``messages_per_period`` (``publishes``, ``receives``);
-        ``error`` if the run failed.
+        ``cpu_ms_per_process`` (per period; ``cpu_per_period_ms_by_process`` is the same
+        with every name of :data:`PROCESSES`), ``cpu_ms_per_s_by_process`` (CPU per wall
+        second of the window), ``steps_per_s``, ``floor_ms``, ``floor`` (the transport
+        floor it was computed with), ``floor_at_rate_ms`` and ``floor_at_rate``, and
+        ``messages_per_period`` (``publishes``, ``receives``); ``error`` if the run failed.
     """
     from .domain import choose_domain
     from .runner import RunError, run_experiment
 
     if floor is None:
         floor = bench_transport_floor(floor_n)
+    if floor_at_rate is True:
+        floor_at_rate = bench_transport_floor(floor_n, rate_hz=rate_hz)
     out = Path(tempfile.mkdtemp(prefix=f"separate-{mode}-{int(rate_hz)}-", dir=workdir))
     domain = int(os.environ.get("ROS_DOMAIN_ID") or choose_domain(None))
     cpu = ProcessCpu(out)
@@ -445,25 +469,95 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     s["cpu_per_period_ms"] = sum(per_proc.values()) / steps * 1e3
     s["cpu_ms_per_process"] = {n: v / steps * 1e3 for n, v in sorted(per_proc.items())}
     s["cpu_window_s"] = cpu.window_s
+    window = cpu.window_s if cpu.window_s > 0 else math.nan
+    s["steps_per_s"] = steps / window
+    s["cpu_per_period_ms_by_process"] = {n: per_proc[n] / steps * 1e3 if n in per_proc
+                                         else math.nan for n in PROCESSES}
+    s["cpu_ms_per_s_by_process"] = {n: per_proc[n] / window * 1e3 if n in per_proc
+                                    else math.nan for n in PROCESSES}
     s["floor_ms"] = math.nan
     s["floor"] = floor
+    s["floor_at_rate_ms"] = math.nan
+    s["floor_at_rate"] = floor_at_rate or None
     if record and graph.subscribers:
         pattern = message_pattern(_bag_topic_counts(out / "bag"), graph.subscribers, steps)
         s["messages_per_period"] = {"publishes": pattern["publishes"],
                                     "receives": pattern["receives"]}
         s["message_pattern"] = pattern["per_topic"]
         s["floor_ms"] = floor_ms(pattern, floor)
+        if floor_at_rate:
+            s["floor_at_rate_ms"] = floor_ms(pattern, floor_at_rate)
     elif record:
         s["error"] = f"no graph snapshot {graph.error}".strip()
     return s
 
 
 def cpu_leaf(s: dict) -> dict:
-    """The bench keys of :func:`bench_separate_cpu`'s result: ``cpu_per_period_ms``,
-    ``floor_ms`` and ``messages_per_period.{publishes, receives}`` (NaN when missing)."""
+    """The bench keys of :func:`bench_separate_cpu`'s result (NaN when missing):
+    ``cpu_per_period_ms``, ``floor_ms``, ``floor_at_rate_ms``,
+    ``messages_per_period.{publishes, receives}``, ``steps_per_s`` and, for every name of
+    :data:`PROCESSES`, ``cpu_per_period_ms_by_process.<name>`` and
+    ``cpu_ms_per_s_by_process.<name>``."""
     nan = math.nan
     msgs = s.get("messages_per_period") or {}
+
+    def by_process(key):
+        given = s.get(key) or {}
+        return {n: float(given.get(n, nan)) for n in PROCESSES}
+
     return {"cpu_per_period_ms": float(s.get("cpu_per_period_ms", nan)),
             "floor_ms": float(s.get("floor_ms", nan)),
+            "floor_at_rate_ms": float(s.get("floor_at_rate_ms", nan)),
             "messages_per_period": {"publishes": float(msgs.get("publishes", nan)),
-                                    "receives": float(msgs.get("receives", nan))}}
+                                    "receives": float(msgs.get("receives", nan))},
+            "steps_per_s": float(s.get("steps_per_s", nan)),
+            "cpu_per_period_ms_by_process": by_process("cpu_per_period_ms_by_process"),
+            "cpu_ms_per_s_by_process": by_process("cpu_ms_per_s_by_process")}
+
+
+def fit_cpu(points) -> dict:
+    """A part per period and a per-second constant per process, fitted to runs at several
+    rates: ``cpu_ms_per_s = per_period_ms * steps_per_s + constant_ms_per_s``.
+
+    Parameters
+    ----------
+    points : sequence of dict
+        One per run (or per rate: medians), each with ``steps_per_s`` [1/s] and
+        ``cpu_ms_per_s_by_process`` (name -> CPU [ms] per wall second), as
+        :func:`cpu_leaf` gives them. Runs with a NaN for a process are left out of that
+        process's fit.
+
+    Returns
+    -------
+    dict
+        name -> ``{"per_period_ms", "constant_ms_per_s"}`` (least squares over the points,
+        ``numpy.polyfit`` of degree 1; through both points when there are two), for every
+        process of the points plus ``"total"`` (their sum); NaN for a process with fewer
+        than two distinct step rates.
+    """
+    pts = list(points)
+    names = []
+    for p in pts:
+        for n in p.get("cpu_ms_per_s_by_process") or {}:
+            if n not in names:
+                names.append(n)
+    out = {}
+    for name in [*names, "total"]:
+        xs, ys = [], []
+        for p in pts:
+            x = float(p.get("steps_per_s", math.nan))
+            cpu = p.get("cpu_ms_per_s_by_process") or {}
+            y = (float(sum(cpu[n] for n in names if n in cpu)) if name == "total"
+                 else float(cpu.get(name, math.nan)))
+            if name == "total" and any(math.isnan(float(cpu.get(n, math.nan)))
+                                       for n in names):
+                y = math.nan
+            if math.isfinite(x) and math.isfinite(y):
+                xs.append(x)
+                ys.append(y)
+        if len(set(xs)) < 2:
+            out[name] = {"per_period_ms": math.nan, "constant_ms_per_s": math.nan}
+            continue
+        slope, intercept = np.polyfit(np.asarray(xs), np.asarray(ys), 1)
+        out[name] = {"per_period_ms": float(slope), "constant_ms_per_s": float(intercept)}
+    return out
