@@ -95,6 +95,44 @@ def test_open_chunk_is_flushed_after_max_unflushed_wall_time(tmp_path):
         writer.close()
 
 
+def test_metadata_refreshed_while_recording_keeps_the_offered_qos_without_parsing_it(
+        tmp_path, monkeypatch):
+    """metadata.yaml is rewritten several times a second while recording; each topic's
+    offered QoS profiles are parsed once, when the topic is added (a refresh that parsed
+    them again cost the recorder tens of ms per second of pure-Python YAML)."""
+    from flex_msgs_util.bag import metadata as metadata_module
+
+    qos = (QoSProfile(depth=7), QoSProfile(depth=100))
+    writer = BagWriter(tmp_path / "qos", max_unflushed_s=0.05)
+    try:
+        writer.add_topic("/js", "sensor_msgs/msg/JointState", list(qos))
+        writer.add_topic("/free", "sensor_msgs/msg/JointState")  # no profile: ''
+        parsed_text = []
+        original = metadata_module._parse_qos_list
+
+        def watch(text, *args):
+            if isinstance(text, str) and text:
+                parsed_text.append(text)
+            return original(text, *args)
+
+        monkeypatch.setattr(metadata_module, "_parse_qos_list", watch)
+        for k in range(5):
+            writer.write("/js", serialize(_js(k, k)), k * 1_000_000)
+            time.sleep(0.08)  # the watcher flushes and refreshes metadata.yaml meanwhile
+        assert _poll(lambda: _metadata(tmp_path / "qos")["message_count"] == 5, 20.0)
+        by_topic = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+                    for t in _metadata(tmp_path / "qos")["topics_with_message_count"]}
+        assert [p["depth"] for p in by_topic["/js"]] == [7, 100]
+        assert by_topic["/free"] == []
+        assert parsed_text == []
+    finally:
+        writer.close()
+    # and the closed bag says the same
+    by_topic = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
+                for t in _metadata(tmp_path / "qos")["topics_with_message_count"]}
+    assert [p["depth"] for p in by_topic["/js"]] == [7, 100]
+
+
 def test_chunk_is_flushed_once_it_spans_max_unflushed_log_time(tmp_path):
     """Log time crossing the bound flushes at once, in write() (wall bound out of reach)."""
     writer = BagWriter(tmp_path / "span", max_unflushed_s=30.0)

@@ -35,7 +35,9 @@ def _metadata_dict(files, topics, custom_data=None):
     files : list of tuple
         ``(relative file name, start_ns or None, end_ns or None, message count)``.
     topics : list of tuple
-        ``(name, type, offered_qos_profiles YAML string, type hash, message count)``.
+        ``(name, type, offered_qos_profiles, type hash, message count)``; the profiles as
+        a YAML string or already parsed (a list of mappings: the writer parses them once,
+        since it rewrites metadata.yaml several times a second while recording).
     custom_data : mapping, optional
     """
     starts = [f[1] for f in files if f[1] is not None]

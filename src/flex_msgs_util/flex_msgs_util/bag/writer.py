@@ -58,18 +58,19 @@ def _check_time(value, name):
 
 
 class _Topic:
-    __slots__ = ("name", "type_name", "qos_yaml", "type_hash", "channel_id", "count",
+    __slots__ = ("name", "type_name", "qos_yaml", "qos", "type_hash", "channel_id", "count",
                  "flushed", "sequence")
 
-    def __init__(self, name, type_name, qos_yaml, type_hash, channel_id):
+    def __init__(self, name, type_name, qos_yaml, qos, type_hash, channel_id):
         self.name, self.type_name, self.qos_yaml = name, type_name, qos_yaml
+        self.qos = qos  # the same profiles parsed once (metadata.yaml is rewritten often)
         self.type_hash, self.channel_id = type_hash, channel_id
         self.count = 0  # messages written
         self.flushed = 0  # of which in chunks already handed to the OS
         self.sequence = 0
 
     def row(self, flushed_only):
-        return (self.name, self.type_name, self.qos_yaml, self.type_hash,
+        return (self.name, self.type_name, self.qos, self.type_hash,
                 self.flushed if flushed_only else self.count)
 
 
@@ -241,7 +242,7 @@ class BagWriter:
                 qos_yaml = self._qos_by_topic.get(name, "")
             elif not isinstance(qos_yaml, str):
                 qos_yaml = qos_profile_to_yaml(qos_yaml)
-            _parse_qos_list(qos_yaml, f"offered_qos_profiles of topic {name!r}")
+            qos = _parse_qos_list(qos_yaml, f"offered_qos_profiles of topic {name!r}")
             definition = message_definition(type_name)
             if type_hash is None:
                 type_hash = type_description_hash(type_name)
@@ -258,7 +259,8 @@ class BagWriter:
             channel_id = self._writer.register_channel(
                 topic=name, message_encoding="cdr", schema_id=schema_id, metadata=metadata)
             self._chunk_bytes += len(name) + len(qos_yaml) + len(type_hash or "") + 60
-            self._topics[name] = _Topic(name, type_name, qos_yaml, type_hash or "", channel_id)
+            self._topics[name] = _Topic(name, type_name, qos_yaml, qos, type_hash or "",
+                                        channel_id)
             self._meta_dirty = True
         self._wake.set()
         return channel_id
