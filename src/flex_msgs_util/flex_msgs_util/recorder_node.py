@@ -180,6 +180,7 @@ class RecorderNode(Node):
         self._writer = None
         self._closed = False
         self._subs = {}  # topic -> (subscription, requested qos)
+        self._offers_seen = {}  # topic -> (matched, graph) publisher counts last checked
         self._timers = []
         self._lock = threading.Lock()
         try:
@@ -326,7 +327,15 @@ class RecorderNode(Node):
                 f"{qos.reliability.name.lower()}, {qos.durability.name.lower()})")
 
     def _check_offers(self, topic):
-        _, requested = self._subs[topic]
+        sub, requested = self._subs[topic]
+        # The graph is asked again only when the number of matched publishers changed: a
+        # query per topic per scan (five scans a second) was most of the recorder's cost
+        # while nothing changed. A publisher with an incompatible offer is never matched,
+        # so it is caught when the graph's publisher count changes instead.
+        key = (sub.get_publisher_count(), self.count_publishers(topic))
+        if self._offers_seen.get(topic) == key:
+            return
+        self._offers_seen[topic] = key
         for info in self.get_publishers_info_by_topic(topic):
             why = _incompatible(requested, info.qos_profile)
             if why is not None:

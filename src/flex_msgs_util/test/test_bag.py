@@ -538,6 +538,43 @@ def test_recorder_discovers_late_topics_and_records_everything(ros_context, tmp_
 
 @pytest.mark.ros
 @pytest.mark.timeout(60)
+def test_recorder_warns_once_about_a_late_publisher_with_an_incompatible_offer(ros_context,
+                                                                               tmp_path):
+    """The recorder subscribed reliable; a best-effort publisher that joins later cannot
+    be matched, and the recorder says so once (it rechecks the offers when the number of
+    publishers in the graph changes, not on every scan)."""
+    ctx = ros_context
+    recorder = RecorderNode(context=ctx, parameter_overrides=[
+        Parameter("output", value=str(tmp_path / "rec")),
+        Parameter("discovery_period", value=0.05)])
+    talker = rclpy.create_node("talker_qos", context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(recorder)
+    executor.add_node(talker)
+    topic = f"{PREFIX}/offers"
+    try:
+        pub = talker.create_publisher(JointState, topic, 10)  # reliable
+        assert _spin_until(executor, lambda: recorder.subscription(topic) is not None
+                           and pub.get_subscription_count() > 0, 10.0)
+        assert recorder.subscription(topic).qos_profile.reliability == \
+            ReliabilityPolicy.RELIABLE
+        _spin_for(executor, 0.3)  # scans with nothing new: no warning
+        assert not [k for k in recorder._warned if k[0] == "qos"]
+        talker.create_publisher(JointState, topic, QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        assert _spin_until(executor, lambda: any(k[0] == "qos" and k[1] == topic
+                                                 for k in recorder._warned), 10.0)
+        _spin_for(executor, 0.3)
+        assert len([k for k in recorder._warned if k[0] == "qos"]) == 1
+        assert recorder.subscription(topic).get_publisher_count() == 1  # never matched
+    finally:
+        recorder.destroy_node()
+        talker.destroy_node()
+        executor.shutdown()
+
+
+@pytest.mark.ros
+@pytest.mark.timeout(60)
 def test_recorder_publishes_diagnostics(ros_context, tmp_path):
     from diagnostic_msgs.msg import DiagnosticArray
 
