@@ -23,6 +23,29 @@ def test_the_message_pattern_counts_every_subscriber():
         bench_cpu.message_pattern({"/a": 1}, {}, 0)
 
 
+def test_each_process_counts_what_its_node_publishes_and_receives():
+    counts = {"/joint_states": 1000, "/reference": 1000, "/clock": 100, "/rosout": 7}
+    publishers = {"/joint_states": {"plant"}, "/reference": {"trajectory"},
+                  "/clock": {"plant"}, "/rosout": {"plant", "trajectory"}}
+    subscribers = {"/joint_states": {"trajectory", "slow_controller", "recorder"},
+                   "/reference": {"slow_controller", "recorder"}, "/clock": {"recorder"}}
+    got = bench_cpu.pattern_by_process(counts, publishers, subscribers, 1000)
+    assert set(got) == set(bench_cpu.PROCESSES)
+    # /rosout: 7 messages in all, counted for both of its publishers (an upper bound)
+    assert got["plant"] == {"publishes": pytest.approx(1.107), "receives": 0.0}
+    assert got["trajectory"] == {"publishes": pytest.approx(1.007), "receives": 1.0}
+    assert got["slow_controller"] == {"publishes": 0.0, "receives": 2.0}
+    assert got["recorder"] == {"publishes": 0.0, "receives": pytest.approx(2.1)}
+    assert got["torque_summer"] == {"publishes": 0.0, "receives": 0.0}
+    # per process, the same floor arithmetic as the whole stack's; together they give the
+    # stack's receives, and its publishes once each topic has a single publisher
+    whole = bench_cpu.message_pattern(counts, {t: len(v) for t, v in subscribers.items()},
+                                      1000)
+    assert sum(p["receives"] for p in got.values()) == pytest.approx(whole["receives"])
+    with pytest.raises(ValueError, match="steps must be > 0"):
+        bench_cpu.pattern_by_process(counts, publishers, subscribers, 0)
+
+
 def test_proc_cpu_reads_what_the_process_itself_counts():
     import os
 
@@ -88,14 +111,16 @@ def test_the_transport_floor_is_measured_typed_and_raw():
 
 
 LEAF_KEYS = {"cpu_per_period_ms", "floor_ms", "floor_at_rate_ms", "messages_per_period",
-             "steps_per_s", "cpu_per_period_ms_by_process", "cpu_ms_per_s_by_process"}
+             "steps_per_s", "cpu_per_period_ms_by_process", "cpu_ms_per_s_by_process",
+             "floor_at_rate_ms_by_process"}
 
 
 def test_cpu_leaf_gives_the_bench_keys_even_for_a_failed_run():
     leaf = bench_cpu.cpu_leaf({"error": "boom"})
     assert set(leaf) == LEAF_KEYS
     assert math.isnan(leaf["cpu_per_period_ms"]) and math.isnan(leaf["floor_ms"])
-    for key in ("cpu_per_period_ms_by_process", "cpu_ms_per_s_by_process"):
+    for key in ("cpu_per_period_ms_by_process", "cpu_ms_per_s_by_process",
+                "floor_at_rate_ms_by_process"):
         assert set(leaf[key]) == set(bench_cpu.PROCESSES)  # every process, NaN
         assert all(math.isnan(v) for v in leaf[key].values())
     ok = bench_cpu.cpu_leaf({"cpu_per_period_ms": 2.0, "floor_ms": 1.5,
@@ -189,5 +214,5 @@ def test_the_bench_table_shows_the_cpu_of_each_process_and_its_fit():
     for name in (*bench_cpu.PROCESSES, "total"):
         assert name in rows
     # trajectory at 250 Hz: 0.13 * 250 + 62 = 94.5 ms/s; its fit 0.13 ms / 62 ms/s
-    assert "| 94 |" in rows["trajectory"] or "| 95 |" in rows["trajectory"]
+    assert "| 94 (" in rows["trajectory"] or "| 95 (" in rows["trajectory"]
     assert "0.130 / 62" in rows["trajectory"]

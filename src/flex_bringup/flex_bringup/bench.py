@@ -31,13 +31,15 @@ asserts a timing. The JSON (``--json``) has exactly these measurement keys::
                                          raw publish floor + receives x raw receive floor)
     realtime.separate.<rate_hz>.{floor_at_rate_ms, steps_per_s,
                                  cpu_per_period_ms_by_process.<process>,
-                                 cpu_ms_per_s_by_process.<process>}
+                                 cpu_ms_per_s_by_process.<process>,
+                                 floor_at_rate_ms_by_process.<process>}
                                          the same pattern at a floor measured at the run's
                                          rate (a message costs more after a longer sleep);
                                          steps per wall second; the CPU per period and per
                                          wall second of each process (plant, trajectory,
                                          slow_controller, fast_controller, torque_summer,
-                                         recorder)
+                                         recorder) and the floor of its own publishes and
+                                         receives at the run's rate
     cpu_fit.separate.<lo>_<hi>.<process or total>.{per_period_ms, constant_ms_per_s}
                                          per process, CPU per wall second fitted as a part
                                          per period plus a constant, through the runs at
@@ -496,7 +498,7 @@ def _format_process_cpu(res: dict) -> list:
     procs = list(next(iter(sep.values())).get("cpu_ms_per_s_by_process", {}))
     if not procs:
         return []
-    head = " | ".join(f"{r} Hz [ms/s]" for r in sep)
+    head = " | ".join(f"{r} Hz [ms/s] (CPU / floor at rate per period [ms])" for r in sep)
     fit_head = " | ".join(f"{k.replace('_', '/')} Hz: per period [ms] / constant [ms/s]"
                           for k in fits)
     lines = ["", f"| separate: CPU per process | {head} | {fit_head} |",
@@ -504,9 +506,13 @@ def _format_process_cpu(res: dict) -> list:
     for p in [*procs, "total"]:
         cells = []
         for v in sep.values():
-            by = v.get("cpu_ms_per_s_by_process", {})
-            cells.append(_f(sum(by.values()) if p == "total" else by.get(p, math.nan),
-                            "{:.0f}"))
+            keys = ("cpu_ms_per_s_by_process", "cpu_per_period_ms_by_process",
+                    "floor_at_rate_ms_by_process")
+            per_s, per_period, floor = (
+                sum(v.get(k, {}).values()) if p == "total" else v.get(k, {}).get(p, math.nan)
+                for k in keys)
+            cells.append(f"{_f(per_s, '{:.0f}')} ({_f(per_period, '{:.2f}')} / "
+                         f"{_f(floor, '{:.2f}')})")
         for f in fits.values():
             e = f.get(p, {})
             cells.append(f"{_f(e.get('per_period_ms', math.nan), '{:.3f}')} / "

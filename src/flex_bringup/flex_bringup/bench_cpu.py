@@ -48,7 +48,7 @@ from flex_msgs_util.names import DEFAULT_GAINS
 
 __all__ = ["FLOOR_JOINTS", "PROCESSES", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
            "bench_transport_floor", "cpu_leaf", "fit_cpu", "floor_ms", "message_pattern",
-           "proc_cpu_s"]
+           "pattern_by_process", "proc_cpu_s"]
 
 #: The processes of the separate deployment, as the run script names them in pids.txt.
 PROCESSES = ("plant", "trajectory", "slow_controller", "fast_controller", "torque_summer",
@@ -300,7 +300,8 @@ class GraphProbe:
     The probe node joins the domain at :meth:`start` (before the stack, so discovery is
     complete when it matters) and, while :meth:`watch` is on, takes a snapshot every
     :attr:`PERIOD_S`; :attr:`subscribers` is the largest count seen per topic (this probe
-    excluded). It subscribes to nothing, so it adds no message to the run.
+    excluded), :attr:`subscriber_nodes` and :attr:`publisher_nodes` the node names seen
+    per topic. It subscribes to nothing, so it adds no message to the run.
     """
 
     PERIOD_S = 0.5
@@ -308,6 +309,8 @@ class GraphProbe:
     def __init__(self, domain: int):
         self.domain = int(domain)
         self.subscribers: dict[str, int] = {}
+        self.subscriber_nodes: dict[str, set] = {}
+        self.publisher_nodes: dict[str, set] = {}
         self.error = ""
         self.watching = threading.Event()
         self._stop = threading.Event()
@@ -337,9 +340,12 @@ class GraphProbe:
                 if not self.watching.is_set():
                     continue
                 for topic, _types in node.get_topic_names_and_types():
-                    n = sum(1 for i in node.get_subscriptions_info_by_topic(topic)
-                            if i.node_name != node.get_name())
-                    self.subscribers[topic] = max(n, self.subscribers.get(topic, 0))
+                    subs = [i.node_name for i in node.get_subscriptions_info_by_topic(topic)
+                            if i.node_name != node.get_name()]
+                    self.subscribers[topic] = max(len(subs), self.subscribers.get(topic, 0))
+                    self.subscriber_nodes.setdefault(topic, set()).update(subs)
+                    self.publisher_nodes.setdefault(topic, set()).update(
+                        i.node_name for i in node.get_publishers_info_by_topic(topic))
         except Exception as exc:  # noqa: BLE001 - reported by the caller
             self.error = str(exc)
         finally:
@@ -375,6 +381,43 @@ def message_pattern(topic_counts: dict, subscribers: dict, steps: int) -> dict:
         recv += count * n_sub / steps
         per[topic] = [count / steps, n_sub]
     return {"publishes": pubs, "receives": recv, "per_topic": per}
+
+
+def pattern_by_process(topic_counts: dict, publishers: dict, subscribers: dict,
+                       steps: int, processes=PROCESSES) -> dict:
+    """Messages per control period of each process: what it publishes and receives.
+
+    In the separate deployment a process holds one node of the same name, so a topic's
+    messages count as publishes of its publisher nodes and as receives of its subscriber
+    nodes.
+
+    Parameters
+    ----------
+    topic_counts : dict
+        Topic -> messages published over the run (the bag's counts).
+    publishers, subscribers : dict
+        Topic -> node names publishing / subscribing it (:class:`GraphProbe`).
+    steps : int
+        Control periods of the run.
+    processes : sequence of str
+        The names to report (each gets a row, zeros if it has no topic).
+
+    Returns
+    -------
+    dict
+        name -> ``{"publishes", "receives"}`` per period.
+    """
+    if steps <= 0:
+        raise ValueError(f"steps must be > 0, got {steps}")
+    out = {n: {"publishes": 0.0, "receives": 0.0} for n in processes}
+    for topic, count in topic_counts.items():
+        for name in publishers.get(topic, ()):
+            if name in out:
+                out[name]["publishes"] += count / steps
+        for name in subscribers.get(topic, ()):
+            if name in out:
+                out[name]["receives"] += count / steps
+    return out
 
 
 def floor_ms(pattern: dict, floor: dict) -> float:
@@ -429,8 +472,10 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
         ``cpu_ms_per_process`` (per period; ``cpu_per_period_ms_by_process`` is the same
         with every name of :data:`PROCESSES`), ``cpu_ms_per_s_by_process`` (CPU per wall
         second of the window), ``steps_per_s``, ``floor_ms``, ``floor`` (the transport
-        floor it was computed with), ``floor_at_rate_ms`` and ``floor_at_rate``, and
-        ``messages_per_period`` (``publishes``, ``receives``); ``error`` if the run failed.
+        floor it was computed with), ``floor_at_rate_ms`` and ``floor_at_rate``,
+        ``messages_per_period`` (``publishes``, ``receives``), and per process
+        ``messages_per_period_by_process`` and ``floor_at_rate_ms_by_process``; ``error``
+        if the run failed.
     """
     from .domain import choose_domain
     from .runner import RunError, run_experiment
@@ -480,13 +525,19 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     s["floor_at_rate_ms"] = math.nan
     s["floor_at_rate"] = floor_at_rate or None
     if record and graph.subscribers:
-        pattern = message_pattern(_bag_topic_counts(out / "bag"), graph.subscribers, steps)
+        counts = _bag_topic_counts(out / "bag")
+        pattern = message_pattern(counts, graph.subscribers, steps)
         s["messages_per_period"] = {"publishes": pattern["publishes"],
                                     "receives": pattern["receives"]}
         s["message_pattern"] = pattern["per_topic"]
         s["floor_ms"] = floor_ms(pattern, floor)
+        by_proc = pattern_by_process(counts, graph.publisher_nodes, graph.subscriber_nodes,
+                                     steps)
+        s["messages_per_period_by_process"] = by_proc
         if floor_at_rate:
             s["floor_at_rate_ms"] = floor_ms(pattern, floor_at_rate)
+            s["floor_at_rate_ms_by_process"] = {n: floor_ms(p, floor_at_rate)
+                                                for n, p in by_proc.items()}
     elif record:
         s["error"] = f"no graph snapshot {graph.error}".strip()
     return s
@@ -496,8 +547,9 @@ def cpu_leaf(s: dict) -> dict:
     """The bench keys of :func:`bench_separate_cpu`'s result (NaN when missing):
     ``cpu_per_period_ms``, ``floor_ms``, ``floor_at_rate_ms``,
     ``messages_per_period.{publishes, receives}``, ``steps_per_s`` and, for every name of
-    :data:`PROCESSES`, ``cpu_per_period_ms_by_process.<name>`` and
-    ``cpu_ms_per_s_by_process.<name>``."""
+    :data:`PROCESSES`, ``cpu_per_period_ms_by_process.<name>``,
+    ``cpu_ms_per_s_by_process.<name>`` and ``floor_at_rate_ms_by_process.<name>`` (the
+    process's own publishes and receives at the floor of the run's rate)."""
     nan = math.nan
     msgs = s.get("messages_per_period") or {}
 
@@ -512,7 +564,8 @@ def cpu_leaf(s: dict) -> dict:
                                     "receives": float(msgs.get("receives", nan))},
             "steps_per_s": float(s.get("steps_per_s", nan)),
             "cpu_per_period_ms_by_process": by_process("cpu_per_period_ms_by_process"),
-            "cpu_ms_per_s_by_process": by_process("cpu_ms_per_s_by_process")}
+            "cpu_ms_per_s_by_process": by_process("cpu_ms_per_s_by_process"),
+            "floor_at_rate_ms_by_process": by_process("floor_at_rate_ms_by_process")}
 
 
 def fit_cpu(points) -> dict:
