@@ -8,7 +8,8 @@ sink publishes ``joint_states`` (layout: :mod:`flex_plant_sim.interface`; sent a
 the monitoring topics ``tip`` and ``link1_tip`` (geometry_msgs/PointStamped, frame
 ``base`` [m]), ``deflection`` (sensor_msgs/JointState: δ of the joints [rad], v_i(l) of the
 link tips [m], and their rates; :class:`flex_plant_sim.interface.DeflectionPacker`) and
-``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
+``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm; serialized by
+:class:`flex_plant_sim.markers.MarkerArrayLayout`).
 
 Timing: state k is stamped ``k * control_period`` (sim time) in both modes. Lockstep: the
 plant steps when the command stamped like its last state arrives. Realtime: a steady timer
@@ -48,7 +49,7 @@ from flex_msgs_util.wire import PointStampedLayout, clock_bytes, torque_reader
 from .envelope import Envelope
 from .interface import PLANT_PARAMS, DeflectionPacker, StatePacker, load_arm
 from .loop import LoopConfig, PlantLoop
-from .markers import arm_marker_array
+from .markers import MarkerArrayLayout
 from .model import ArmModel
 from .sim import Simulator
 
@@ -98,6 +99,7 @@ class PlantNode(FlexNode):
         self.tip1_pub = self.create_publisher(PointStamped, "link1_tip", MONITOR_QOS)
         self.deflection_pub = self.create_publisher(JointState, "deflection", MONITOR_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, "arm_markers", MONITOR_QOS)
+        self._markers = MarkerArrayLayout("base")  # serialized: 0.2 ms, typed 1.2 ms
         self._marker_every = max(1, int(round(self.p("marker_period") / self.control_period)))
         self.outbox = collections.deque()  # chained: states the publisher side sends
         self.peers = PeerWatch(NODES, self.get_name())
@@ -189,7 +191,7 @@ class PlantNode(FlexNode):
             self.tip_pub.publish(self._point.encode(stamp_ns, *self.sim.tip_position(x)))
             self.deflection_pub.publish(self.deflection_packer.encode(x, stamp_ns))
         if k % self._marker_every == 0:
-            self.marker_pub.publish(arm_marker_array(self.model, x, stamp_ns))
+            self.marker_pub.publish(self._markers.encode(self.model, x, stamp_ns))
 
     def finished(self, outcome, cause):
         text = self.loop.summary_line(self.now_ns())

@@ -254,3 +254,30 @@ def test_marker_array_exaggeration_and_frame():
     assert not np.allclose([pay.x, pay.y], model.tip_position(x), atol=1e-3)
     r1, r2 = rigid_points(model, x)
     assert np.allclose(_xy(arr.markers[4].points)[-1], r2[-1])  # the ghost is not exaggerated
+
+
+def test_the_marker_layout_gives_the_marker_array_as_bytes():
+    """rclpy's serializer is the oracle: the layout's bytes decode to the typed array (as
+    it reads after its own serialization: colors are float32 on the wire)."""
+    from rclpy.serialization import deserialize_message, serialize_message
+    from visualization_msgs.msg import MarkerArray
+
+    from flex_plant_sim.markers import MarkerArrayLayout, arm_marker_array
+
+    rng = np.random.default_rng(7)
+    for frame_id in ("base", "a_longer_frame_name"):
+        layout = MarkerArrayLayout(frame_id)
+        for model in MODELS.values():
+            for scale in (1.0, 10.0):
+                x = random_state(model, q_scale=0.05)
+                stamp_ns = int(rng.integers(-10**12, 10**13))
+                got = deserialize_message(layout.encode(model, x, stamp_ns, scale),
+                                          MarkerArray)
+                typed = arm_marker_array(model, x, stamp_ns, frame_id, scale)
+                assert got == deserialize_message(serialize_message(typed), MarkerArray)
+    # the values of one call never leak into the next
+    model = MODELS[2]
+    a = layout.encode(model, random_state(model), 1)
+    b = layout.encode(model, np.zeros_like(random_state(model)), 1)
+    assert a != b
+    assert layout.encode(model, np.zeros_like(random_state(model)), 1) == b
