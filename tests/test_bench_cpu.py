@@ -101,6 +101,38 @@ def test_process_cpu_covers_the_run_from_its_start_to_the_plants_exit(tmp_path):
     assert cpu.window_s > 0.4
 
 
+def test_in_real_time_the_window_starts_with_the_first_answer(tmp_path):
+    """The 'started' line alone does not start a real-time window: the plant resends state
+    0 until the first answer, and that start-up is left out (as the plant's rtf does)."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    proc = subprocess.Popen([sys.executable, "-c", _BURNER], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "up"
+        (tmp_path / "pids.txt").write_text(f"1 process-group\n{proc.pid} plant\n")
+        cpu = bench_cpu.ProcessCpu(tmp_path, marker=bench_cpu.REALTIME_START).start()
+        (logs / "plant.log").write_text("[INFO] [1.0] [plant]: started (realtime): "
+                                        "publishing state 0\n")
+        time.sleep(0.3)
+        assert cpu.first == {}  # started, but no answer yet: no window
+        with open(logs / "plant.log", "a") as fh:
+            fh.write("[INFO] [1.5] [plant]: first answer to state 0 after 0.500 s: the "
+                     "real-time clock starts\n")
+        time.sleep(0.2)
+        assert "plant" in cpu.first
+        proc.stdin.write("go\n")
+        proc.stdin.flush()
+        own = float(proc.stdout.readline())
+        proc.wait(timeout=10)
+        cpu._thread.join(timeout=5)
+        cpu.stop()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert cpu.cpu_s()["plant"] == pytest.approx(own, abs=0.05)
+
+
 @pytest.mark.ros
 def test_the_transport_floor_is_measured_typed_and_raw():
     res = bench_cpu.bench_transport_floor(n=300)

@@ -11,7 +11,8 @@ Two measurements, both on the running machine (nothing here is a bound or a pass
   threads and the callback). p50 over the messages (publish) and the windows (receive).
 * :func:`bench_separate_cpu` -- a real-time run of the separate deployment through the run
   script, with the CPU time of every stack process (``/proc/<pid>/stat`` utime + stime of
-  the recorder and the five nodes, children included) over the run divided by its steps
+  the recorder and the five nodes, children included) over the run (from the plant's
+  first answer to state 0 to its exit, see :class:`ProcessCpu`) divided by its steps
   (``cpu_per_period_ms``), beside the floor of the run's actual message pattern
   (``floor_ms`` = publishes per period x raw publish floor + receives per period x raw
   receive floor; the pattern is read from the bag's per-topic counts and the graph's
@@ -46,10 +47,12 @@ import numpy as np
 
 from flex_msgs_util.names import DEFAULT_GAINS
 
-__all__ = ["FLOOR_JOINTS", "PROCESSES", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
-           "bench_transport_floor", "cpu_leaf", "fit_cpu", "floor_ms", "message_pattern",
-           "pattern_by_process", "proc_cpu_s"]
+__all__ = ["FLOOR_JOINTS", "PROCESSES", "REALTIME_START", "GraphProbe", "ProcessCpu",
+           "bench_separate_cpu", "bench_transport_floor", "cpu_leaf", "fit_cpu", "floor_ms",
+           "message_pattern", "pattern_by_process", "proc_cpu_s"]
 
+#: The plant's log line of a real-time run's first answer to state 0 (its clock starts).
+REALTIME_START = "the real-time clock starts"
 #: The processes of the separate deployment, as the run script names them in pids.txt.
 PROCESSES = ("plant", "trajectory", "slow_controller", "fast_controller", "torque_summer",
              "recorder")
@@ -218,10 +221,13 @@ class ProcessCpu:
     """Samples the CPU time of a run's stack processes in a thread.
 
     The processes come from the run folder's ``pids.txt`` (the run script's), the start
-    from the plant's log line ``started``, the end from the plant process's exit: the
-    window holds the whole run of the plant loop and none of the start-up (numba loads,
-    gain schedule, discovery). Each process's CPU over the window is its last sample minus
-    its first; the plant's last sample is at most :attr:`PERIOD_S` before its exit.
+    from a line of the plant's log (``marker``: ``started`` by default; in real time
+    :data:`REALTIME_START`, the first answer to state 0), the end from the plant process's
+    exit: the window holds the whole run of the plant loop and none of the start-up (numba
+    loads, gain schedule, discovery; in real time also the 0.4-1.4 s of resending state 0
+    until every node has answered once, which the plant's rtf leaves out too). Each
+    process's CPU over the window is its last sample minus its first; the plant's last
+    sample is at most :attr:`PERIOD_S` before its exit.
 
     Parameters
     ----------
@@ -229,13 +235,16 @@ class ProcessCpu:
         The run folder (``pids.txt``, ``logs/plant.log``).
     main : str
         The name in ``pids.txt`` of the process holding the plant loop.
+    marker : str
+        The text of the plant's log line that starts the window.
     """
 
     PERIOD_S = 0.02
 
-    def __init__(self, run_dir, main: str = "plant"):
+    def __init__(self, run_dir, main: str = "plant", marker: str = "[plant]: started"):
         self.run_dir = Path(run_dir)
         self.main = main
+        self.marker = marker
         self.first: dict[str, float] = {}
         self.last: dict[str, float] = {}
         self.window_s = math.nan
@@ -256,7 +265,7 @@ class ProcessCpu:
             text = (self.run_dir / "logs" / f"{self.main}.log").read_text(errors="replace")
         except OSError:
             return False
-        return "[plant]: started" in text
+        return self.marker in text
 
     def _sample(self, pids) -> dict[str, float]:
         out = {}
@@ -486,7 +495,7 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
         floor_at_rate = bench_transport_floor(floor_n, rate_hz=rate_hz)
     out = Path(tempfile.mkdtemp(prefix=f"separate-{mode}-{int(rate_hz)}-", dir=workdir))
     domain = int(os.environ.get("ROS_DOMAIN_ID") or choose_domain(None))
-    cpu = ProcessCpu(out)
+    cpu = ProcessCpu(out, marker=REALTIME_START if mode == "realtime" else "[plant]: started")
     graph = GraphProbe(domain).start()
     cpu.on_start = graph.watching.set
     cpu.start()
