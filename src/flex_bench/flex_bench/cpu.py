@@ -11,13 +11,24 @@ Two measurements, both on the running machine (nothing here is a bound or a pass
   threads and the callback). p50 over the messages (publish) and the windows (receive).
 * :func:`bench_separate_cpu` -- a real-time run of the separate deployment through the run
   script, with the CPU time of every stack process (``/proc/<pid>/stat`` utime + stime of
-  the recorder and the five nodes, children included) over the run divided by its steps
+  the recorder and the five nodes, children included) over the run (from the plant's
+  first answer to state 0 to its exit, see :class:`ProcessCpu`) divided by its steps
   (``cpu_per_period_ms``), beside the floor of the run's actual message pattern
   (``floor_ms`` = publishes per period x raw publish floor + receives per period x raw
   receive floor; the pattern is read from the bag's per-topic counts and the graph's
   subscriber counts, recorder included, see :func:`message_pattern`). The floor is
   measured right before the run: on a machine shared with other work it moves by up to 2x
-  within minutes.
+  within minutes. Beside it ``floor_at_rate_ms``: the same pattern at a floor measured at
+  the run's own rate. A message costs more the longer its process slept before it (the
+  caches are cold after a sleep on a shared machine: measured 2-3x more at 250 Hz than at
+  1 kHz, docs/PERFORMANCE-separate.md), so the 1 kHz floor understates a 250 Hz run.
+  Per process: ``cpu_per_period_ms_by_process`` and ``cpu_ms_per_s_by_process`` (CPU per
+  wall second of the window), with ``steps_per_s`` (steps per wall second).
+* :func:`fit_cpu` -- a part per period and a per-second constant per process, fitted to
+  the runs at two (or more) rates: ``cpu_ms_per_s = per_period_ms * steps_per_s +
+  constant_ms_per_s``. A timer, a polling loop or protocol traffic that runs by the second
+  shows as a constant; so does a per-message cost that falls with the rate (cold caches),
+  which is why the constant is read beside the floor at the run's rate.
 """
 
 from __future__ import annotations
@@ -36,8 +47,15 @@ import numpy as np
 
 from flex_msgs_util.names import DEFAULT_GAINS
 
-__all__ = ["FLOOR_JOINTS", "GraphProbe", "ProcessCpu", "bench_separate_cpu",
-           "bench_transport_floor", "cpu_leaf", "floor_ms", "message_pattern", "proc_cpu_s"]
+__all__ = ["FLOOR_JOINTS", "PROCESSES", "REALTIME_START", "GraphProbe", "ProcessCpu",
+           "bench_separate_cpu", "bench_transport_floor", "cpu_leaf", "fit_cpu", "floor_ms",
+           "message_pattern", "pattern_by_process", "proc_cpu_s"]
+
+#: The plant's log line of a real-time run's first answer to state 0 (its clock starts).
+REALTIME_START = "the real-time clock starts"
+#: The processes of the separate deployment, as the run script names them in pids.txt.
+PROCESSES = ("plant", "trajectory", "slow_controller", "fast_controller", "torque_summer",
+             "recorder")
 
 #: Joints of the floor's JointState (as the design note's measurement).
 FLOOR_JOINTS = 10
@@ -203,10 +221,13 @@ class ProcessCpu:
     """Samples the CPU time of a run's stack processes in a thread.
 
     The processes come from the run folder's ``pids.txt`` (the run script's), the start
-    from the plant's log line ``started``, the end from the plant process's exit: the
-    window holds the whole run of the plant loop and none of the start-up (numba loads,
-    gain schedule, discovery). Each process's CPU over the window is its last sample minus
-    its first; the plant's last sample is at most :attr:`PERIOD_S` before its exit.
+    from a line of the plant's log (``marker``: ``started`` by default; in real time
+    :data:`REALTIME_START`, the first answer to state 0), the end from the plant process's
+    exit: the window holds the whole run of the plant loop and none of the start-up (numba
+    loads, gain schedule, discovery; in real time also the 0.4-1.4 s of resending state 0
+    until every node has answered once, which the plant's rtf leaves out too). Each
+    process's CPU over the window is its last sample minus its first; the plant's last
+    sample is at most :attr:`PERIOD_S` before its exit.
 
     Parameters
     ----------
@@ -214,13 +235,16 @@ class ProcessCpu:
         The run folder (``pids.txt``, ``logs/plant.log``).
     main : str
         The name in ``pids.txt`` of the process holding the plant loop.
+    marker : str
+        The text of the plant's log line that starts the window.
     """
 
     PERIOD_S = 0.02
 
-    def __init__(self, run_dir, main: str = "plant"):
+    def __init__(self, run_dir, main: str = "plant", marker: str = "[plant]: started"):
         self.run_dir = Path(run_dir)
         self.main = main
+        self.marker = marker
         self.first: dict[str, float] = {}
         self.last: dict[str, float] = {}
         self.window_s = math.nan
@@ -241,7 +265,7 @@ class ProcessCpu:
             text = (self.run_dir / "logs" / f"{self.main}.log").read_text(errors="replace")
         except OSError:
             return False
-        return "[plant]: started" in text
+        return self.marker in text
 
     def _sample(self, pids) -> dict[str, float]:
         out = {}
@@ -285,7 +309,8 @@ class GraphProbe:
     The probe node joins the domain at :meth:`start` (before the stack, so discovery is
     complete when it matters) and, while :meth:`watch` is on, takes a snapshot every
     :attr:`PERIOD_S`; :attr:`subscribers` is the largest count seen per topic (this probe
-    excluded). It subscribes to nothing, so it adds no message to the run.
+    excluded), :attr:`subscriber_nodes` and :attr:`publisher_nodes` the node names seen
+    per topic. It subscribes to nothing, so it adds no message to the run.
     """
 
     PERIOD_S = 0.5
@@ -293,6 +318,8 @@ class GraphProbe:
     def __init__(self, domain: int):
         self.domain = int(domain)
         self.subscribers: dict[str, int] = {}
+        self.subscriber_nodes: dict[str, set] = {}
+        self.publisher_nodes: dict[str, set] = {}
         self.error = ""
         self.watching = threading.Event()
         self._stop = threading.Event()
@@ -322,9 +349,12 @@ class GraphProbe:
                 if not self.watching.is_set():
                     continue
                 for topic, _types in node.get_topic_names_and_types():
-                    n = sum(1 for i in node.get_subscriptions_info_by_topic(topic)
-                            if i.node_name != node.get_name())
-                    self.subscribers[topic] = max(n, self.subscribers.get(topic, 0))
+                    subs = [i.node_name for i in node.get_subscriptions_info_by_topic(topic)
+                            if i.node_name != node.get_name()]
+                    self.subscribers[topic] = max(len(subs), self.subscribers.get(topic, 0))
+                    self.subscriber_nodes.setdefault(topic, set()).update(subs)
+                    self.publisher_nodes.setdefault(topic, set()).update(
+                        i.node_name for i in node.get_publishers_info_by_topic(topic))
         except Exception as exc:  # noqa: BLE001 - reported by the caller
             self.error = str(exc)
         finally:
@@ -362,6 +392,43 @@ def message_pattern(topic_counts: dict, subscribers: dict, steps: int) -> dict:
     return {"publishes": pubs, "receives": recv, "per_topic": per}
 
 
+def pattern_by_process(topic_counts: dict, publishers: dict, subscribers: dict,
+                       steps: int, processes=PROCESSES) -> dict:
+    """Messages per control period of each process: what it publishes and receives.
+
+    In the separate deployment a process holds one node of the same name, so a topic's
+    messages count as publishes of its publisher nodes and as receives of its subscriber
+    nodes.
+
+    Parameters
+    ----------
+    topic_counts : dict
+        Topic -> messages published over the run (the bag's counts).
+    publishers, subscribers : dict
+        Topic -> node names publishing / subscribing it (:class:`GraphProbe`).
+    steps : int
+        Control periods of the run.
+    processes : sequence of str
+        The names to report (each gets a row, zeros if it has no topic).
+
+    Returns
+    -------
+    dict
+        name -> ``{"publishes", "receives"}`` per period.
+    """
+    if steps <= 0:
+        raise ValueError(f"steps must be > 0, got {steps}")
+    out = {n: {"publishes": 0.0, "receives": 0.0} for n in processes}
+    for topic, count in topic_counts.items():
+        for name in publishers.get(topic, ()):
+            if name in out:
+                out[name]["publishes"] += count / steps
+        for name in subscribers.get(topic, ()):
+            if name in out:
+                out[name]["receives"] += count / steps
+    return out
+
+
 def floor_ms(pattern: dict, floor: dict) -> float:
     """The floor of a message pattern [ms per period]: publishes x raw publish floor +
     receives x raw receive floor (``floor`` as :func:`bench_transport_floor` returns)."""
@@ -378,7 +445,8 @@ def _bag_topic_counts(bag_dir: Path) -> dict:
 
 def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | None = None,
                        *, controller: str = "snhc", record: bool = True,
-                       mode: str = "realtime", floor_n: int = 1000) -> dict:
+                       mode: str = "realtime", floor_n: int = 1000,
+                       floor_at_rate: dict | bool | None = None) -> dict:
     """A real-time run of the separate deployment with its CPU per period and its floor.
 
     Parameters
@@ -395,6 +463,10 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
         2x within minutes, so the bound is best taken next to the run it bounds.
     floor_n : int
         Messages of that adjacent floor measurement.
+    floor_at_rate : dict or bool, optional
+        The floor at the run's rate (:func:`bench_transport_floor` with ``rate_hz``):
+        given, or True to measure it right before the run (``floor_n`` messages each);
+        None or False: ``floor_at_rate_ms`` is NaN.
     controller : {'snhc', 'sclc'}
     record : bool
         Recorder on (its process counts like every other).
@@ -406,18 +478,24 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     -------
     dict
         The plant's run statistics (``plant_summary.json``) plus ``cpu_per_period_ms``,
-        ``cpu_ms_per_process`` (per period), ``floor_ms``, ``floor`` (the transport floor
-        it was computed with) and ``messages_per_period`` (``publishes``, ``receives``);
-        ``error`` if the run failed.
+        ``cpu_ms_per_process`` (per period; ``cpu_per_period_ms_by_process`` is the same
+        with every name of :data:`PROCESSES`), ``cpu_ms_per_s_by_process`` (CPU per wall
+        second of the window), ``steps_per_s``, ``floor_ms``, ``floor`` (the transport
+        floor it was computed with), ``floor_at_rate_ms`` and ``floor_at_rate``,
+        ``messages_per_period`` (``publishes``, ``receives``), and per process
+        ``messages_per_period_by_process`` and ``floor_at_rate_ms_by_process``; ``error``
+        if the run failed.
     """
     from flex_bringup.domain import choose_domain
     from flex_bringup.runner import RunError, run_experiment
 
     if floor is None:
         floor = bench_transport_floor(floor_n)
+    if floor_at_rate is True:
+        floor_at_rate = bench_transport_floor(floor_n, rate_hz=rate_hz)
     out = Path(tempfile.mkdtemp(prefix=f"separate-{mode}-{int(rate_hz)}-", dir=workdir))
     domain = int(os.environ.get("ROS_DOMAIN_ID") or choose_domain(None))
-    cpu = ProcessCpu(out)
+    cpu = ProcessCpu(out, marker=REALTIME_START if mode == "realtime" else "[plant]: started")
     graph = GraphProbe(domain).start()
     cpu.on_start = graph.watching.set
     cpu.start()
@@ -445,25 +523,103 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     s["cpu_per_period_ms"] = sum(per_proc.values()) / steps * 1e3
     s["cpu_ms_per_process"] = {n: v / steps * 1e3 for n, v in sorted(per_proc.items())}
     s["cpu_window_s"] = cpu.window_s
+    window = cpu.window_s if cpu.window_s > 0 else math.nan
+    s["steps_per_s"] = steps / window
+    s["cpu_per_period_ms_by_process"] = {n: per_proc[n] / steps * 1e3 if n in per_proc
+                                         else math.nan for n in PROCESSES}
+    s["cpu_ms_per_s_by_process"] = {n: per_proc[n] / window * 1e3 if n in per_proc
+                                    else math.nan for n in PROCESSES}
     s["floor_ms"] = math.nan
     s["floor"] = floor
+    s["floor_at_rate_ms"] = math.nan
+    s["floor_at_rate"] = floor_at_rate or None
     if record and graph.subscribers:
-        pattern = message_pattern(_bag_topic_counts(out / "bag"), graph.subscribers, steps)
+        counts = _bag_topic_counts(out / "bag")
+        pattern = message_pattern(counts, graph.subscribers, steps)
         s["messages_per_period"] = {"publishes": pattern["publishes"],
                                     "receives": pattern["receives"]}
         s["message_pattern"] = pattern["per_topic"]
         s["floor_ms"] = floor_ms(pattern, floor)
+        by_proc = pattern_by_process(counts, graph.publisher_nodes, graph.subscriber_nodes,
+                                     steps)
+        s["messages_per_period_by_process"] = by_proc
+        if floor_at_rate:
+            s["floor_at_rate_ms"] = floor_ms(pattern, floor_at_rate)
+            s["floor_at_rate_ms_by_process"] = {n: floor_ms(p, floor_at_rate)
+                                                for n, p in by_proc.items()}
     elif record:
         s["error"] = f"no graph snapshot {graph.error}".strip()
     return s
 
 
 def cpu_leaf(s: dict) -> dict:
-    """The bench keys of :func:`bench_separate_cpu`'s result: ``cpu_per_period_ms``,
-    ``floor_ms`` and ``messages_per_period.{publishes, receives}`` (NaN when missing)."""
+    """The bench keys of :func:`bench_separate_cpu`'s result (NaN when missing):
+    ``cpu_per_period_ms``, ``floor_ms``, ``floor_at_rate_ms``,
+    ``messages_per_period.{publishes, receives}``, ``steps_per_s`` and, for every name of
+    :data:`PROCESSES`, ``cpu_per_period_ms_by_process.<name>``,
+    ``cpu_ms_per_s_by_process.<name>`` and ``floor_at_rate_ms_by_process.<name>`` (the
+    process's own publishes and receives at the floor of the run's rate)."""
     nan = math.nan
     msgs = s.get("messages_per_period") or {}
+
+    def by_process(key):
+        given = s.get(key) or {}
+        return {n: float(given.get(n, nan)) for n in PROCESSES}
+
     return {"cpu_per_period_ms": float(s.get("cpu_per_period_ms", nan)),
             "floor_ms": float(s.get("floor_ms", nan)),
+            "floor_at_rate_ms": float(s.get("floor_at_rate_ms", nan)),
             "messages_per_period": {"publishes": float(msgs.get("publishes", nan)),
-                                    "receives": float(msgs.get("receives", nan))}}
+                                    "receives": float(msgs.get("receives", nan))},
+            "steps_per_s": float(s.get("steps_per_s", nan)),
+            "cpu_per_period_ms_by_process": by_process("cpu_per_period_ms_by_process"),
+            "cpu_ms_per_s_by_process": by_process("cpu_ms_per_s_by_process"),
+            "floor_at_rate_ms_by_process": by_process("floor_at_rate_ms_by_process")}
+
+
+def fit_cpu(points) -> dict:
+    """A part per period and a per-second constant per process, fitted to runs at several
+    rates: ``cpu_ms_per_s = per_period_ms * steps_per_s + constant_ms_per_s``.
+
+    Parameters
+    ----------
+    points : sequence of dict
+        One per run (or per rate: medians), each with ``steps_per_s`` [1/s] and
+        ``cpu_ms_per_s_by_process`` (name -> CPU [ms] per wall second), as
+        :func:`cpu_leaf` gives them. Runs with a NaN for a process are left out of that
+        process's fit.
+
+    Returns
+    -------
+    dict
+        name -> ``{"per_period_ms", "constant_ms_per_s"}`` (least squares over the points,
+        ``numpy.polyfit`` of degree 1; through both points when there are two), for every
+        process of the points plus ``"total"`` (their sum); NaN for a process with fewer
+        than two distinct step rates.
+    """
+    pts = list(points)
+    names = []
+    for p in pts:
+        for n in p.get("cpu_ms_per_s_by_process") or {}:
+            if n not in names:
+                names.append(n)
+    out = {}
+    for name in [*names, "total"]:
+        xs, ys = [], []
+        for p in pts:
+            x = float(p.get("steps_per_s", math.nan))
+            cpu = p.get("cpu_ms_per_s_by_process") or {}
+            y = (float(sum(cpu[n] for n in names if n in cpu)) if name == "total"
+                 else float(cpu.get(name, math.nan)))
+            if name == "total" and any(math.isnan(float(cpu.get(n, math.nan)))
+                                       for n in names):
+                y = math.nan
+            if math.isfinite(x) and math.isfinite(y):
+                xs.append(x)
+                ys.append(y)
+        if len(set(xs)) < 2:
+            out[name] = {"per_period_ms": math.nan, "constant_ms_per_s": math.nan}
+            continue
+        slope, intercept = np.polyfit(np.asarray(xs), np.asarray(ys), 1)
+        out[name] = {"per_period_ms": float(slope), "constant_ms_per_s": float(intercept)}
+    return out

@@ -8,7 +8,8 @@ sink publishes ``joint_states`` (layout: :mod:`flex_plant_sim.interface`; sent a
 the monitoring topics ``tip`` and ``link1_tip`` (geometry_msgs/PointStamped, frame
 ``base`` [m]), ``deflection`` (sensor_msgs/JointState: δ of the joints [rad], v_i(l) of the
 link tips [m], and their rates; :class:`flex_plant_sim.interface.DeflectionPacker`) and
-``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm).
+``arm_markers`` (visualization_msgs/MarkerArray, the deformed arm; serialized by
+:class:`flex_plant_sim.markers.MarkerArrayLayout`).
 
 Sensors (``sensors_file``, a sensor YAML: :mod:`flex_plant_sim.sensors`): the plant also
 publishes what a real arm measures on ``sensors`` (:class:`flex_plant_sim.interface.
@@ -75,7 +76,7 @@ from .interface import (
     load_sensor_file,
 )
 from .loop import LoopConfig, PlantLoop
-from .markers import arm_marker_array
+from .markers import MarkerArrayLayout
 from .model import ArmModel
 from .sim import Simulator
 from .types import state_slices
@@ -135,6 +136,7 @@ class PlantNode(FlexNode):
         self.tip1_pub = self.create_publisher(PointStamped, "link1_tip", MONITOR_QOS)
         self.deflection_pub = self.create_publisher(JointState, "deflection", MONITOR_QOS)
         self.marker_pub = self.create_publisher(MarkerArray, "arm_markers", MONITOR_QOS)
+        self._markers = MarkerArrayLayout("base")  # serialized: 0.2 ms, typed 1.2 ms
         self._marker_every = max(1, int(round(self.p("marker_period") / self.control_period)))
         self.outbox = collections.deque()  # chained: states the publisher side sends
         peers = (*NODES, ESTIMATOR) if self.sensors is not None else NODES
@@ -282,7 +284,7 @@ class PlantNode(FlexNode):
             self.tip_pub.publish(self._point.encode(stamp_ns, *self.sim.tip_position(x)))
             self.deflection_pub.publish(self.deflection_packer.encode(x, stamp_ns))
         if k % self._marker_every == 0:
-            self.marker_pub.publish(arm_marker_array(self.model, x, stamp_ns))
+            self.marker_pub.publish(self._markers.encode(self.model, x, stamp_ns))
 
     def finished(self, outcome, cause):
         text = self.loop.summary_line(self.now_ns())
