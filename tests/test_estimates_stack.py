@@ -177,3 +177,46 @@ def test_realtime_on_estimates(tmp_path, true_state):
     assert summary["estimate"]["q_rms_error_ratio"] <= 0.10, summary["estimate"]
     for i in (1, 2):
         assert summary["metrics"][f"e{i}_rms_rad"] <= 1.5 * true_state[f"e{i}_rms_rad"]
+
+
+def test_the_chained_deployment_runs_the_estimator_inside_its_loop(lockstep, tmp_path,
+                                                                    true_state):
+    """Chained (one process, the compiled loop): the sensors' reading and the estimator's
+    step happen in the kernel, the bag still carries ``sensors`` and ``state_estimate`` for
+    every state. The recorded readings are the sensor model's of the recorded states (the
+    file's noise row by row), the run is the compiled offline loop's on estimates (the same
+    kernels: equal up to the BLAS rounding of the estimator's design, module docstring),
+    and the targets hold."""
+    from flex_chain.estimation import Estimation
+    from flex_plant_sim.interface import state_vector_from_msg
+    from flex_plant_sim.model import ArmModel
+
+    summary = _run(tmp_path / "chained", "--deployment", "chained")
+    assert summary["outcome"] == "finished", summary["cause"]
+    assert summary["estimate"]["q_rms_error_ratio"] <= 0.10, summary["estimate"]
+    for i in (1, 2):
+        assert summary["metrics"][f"e{i}_rms_rad"] <= 1.3 * true_state[f"e{i}_rms_rad"]
+    bag = tmp_path / "chained" / "bag"
+    states, sensors = _read(bag, "/joint_states"), _read(bag, "/sensors")
+    estimates = _read(bag, "/state_estimate")
+    assert sorted(sensors) == sorted(states) == sorted(estimates) and len(states) == 2001
+    est = Estimation(ArmModel(), ArmModel(), QUANSER, 1e-3)
+    est.start(len(states))
+    for k, stamp in enumerate(sorted(states)):
+        js = states[stamp]
+        x = state_vector_from_msg(js, 2)
+        u = np.array([js.effort[list(js.name).index(r)]
+                      for r in ("joint1_rotor", "joint2_rotor")])
+        np.testing.assert_array_equal(sensors[stamp].position, est.read(x, k, u),
+                                      err_msg=f"state {k}")
+    got = bag_to_samples(bag)
+    # the separate deployment (this module's lockstep run): the same run, bit for bit
+    separate = bag_to_samples(lockstep[1] / "bag")
+    for key in ("x", "x_hat", "theta_d", "u_bar", "u_f", "u"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(separate, key), err_msg=key)
+    # the offline loop on estimates (its motion from the first estimate's posture too)
+    want = run_offline(build_stack("snhc", "residual", sensors=QUANSER), DURATION)
+    for key in ("x", "x_hat", "theta_d", "u"):
+        a, b = getattr(got, key), getattr(want, key)
+        scale = np.abs(b).max(0) + 1e-12
+        assert (np.abs(a - b) / scale).max() < 1e-7, key

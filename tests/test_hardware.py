@@ -273,8 +273,6 @@ def test_no_driver_exits_4_naming_it(tmp_path, domain):
      "cannot see what the controllers need"),
     (["--sensors", str(CONFIG / "sensors_quanser_2dsfl.yaml"), "--rate", "500"],
      "sample_rate: expected 500 Hz"),
-    (["--sensors", str(CONFIG / "sensors_quanser_2dsfl.yaml"), "--deployment", "chained"],
-     "the chained deployment does not run the state estimator yet"),
 ])
 def test_bad_hardware_options_are_one_line(tmp_path, args, text):
     r = subprocess.run([*FLEXARM, "run", *args, "--run-dir", str(tmp_path / "run")],

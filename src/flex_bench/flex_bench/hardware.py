@@ -373,7 +373,10 @@ def run_hardware(progress: bool = True, workdir=None) -> dict:
 def format_hardware(res: dict) -> str:
     """The figures as a Markdown table against the hardware path's targets."""
     def pair(v):
-        return " / ".join(f"{x:.3g}" for x in v) if isinstance(v, list) else str(v)
+        return " / ".join(f"{x:.4g}" for x in v) if isinstance(v, list) else str(v)
+
+    def num(v, fmt):
+        return "None" if v is None else format(v, fmt)
 
     rows = [("figure", "measured", "target")]
     c5 = res.get("clock_separate_500", {})
@@ -388,12 +391,12 @@ def format_hardware(res: dict) -> str:
     se = res.get("start_elsewhere_500", {})
     rows.append((f"start at {se.get('theta0')} rad: first ref − measured θ; peak torque / "
                  "paper's",
-                 f"{se.get('first_reference_error_rad')} rad; "
+                 f"{num(se.get('first_reference_error_rad'), '.3g')} rad; "
                  f"{pair(se.get('peak_torque_ratio'))} ({se.get('outcome')})",
                  "≤ 1e-9 rad; ≤ 1.5×"))
     sg = res.get("second_goal_500", {})
     rows.append((f"second goal {sg.get('goal')} rad in {sg.get('seconds')} s at "
-                 f"{sg.get('sent_at_s')} s: RMS e / paper motion's",
+                 f"{num(sg.get('sent_at_s'), '.3f')} s: RMS e / paper motion's",
                  f"{pair(sg.get('rms_e_ratio'))} (accepted {sg.get('accepted')}, "
                  f"{sg.get('outcome')})", "followed; ≤ 1.5×"))
     sl = res.get("state_lost", {})

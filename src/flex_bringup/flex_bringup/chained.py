@@ -47,7 +47,7 @@ from flex_chain import kernels_layout as _L
 from flex_chain.chain import ChainFault, ControlChain
 from flex_msgs_util.bag.cdr import serialize
 from flex_msgs_util.msgs import get_message_class
-from flex_msgs_util.names import NODES, RECORDER
+from flex_msgs_util.names import ESTIMATOR, NODES, RECORDER
 from flex_msgs_util.node import apply_realtime, make_executor, one_line
 from flex_msgs_util.stats import DurationStats
 
@@ -179,9 +179,17 @@ class ChainedStack:
         # The EventsExecutor of rclpy 7.1.6 has no guard conditions: a 1 ms steady timer on
         # the executor thread drains the queue instead.
         self._drain_timer = plant.create_timer(DRAIN_PERIOD_S, self.drain, clock=plant.steady)
-        #: What publishes the estimates and the sensors' readings of the records (an object
-        #: with ``emit(stamp_ns, x_hat, y, u_applied)``; None: nothing to publish).
+        #: What publishes the estimates of the records (an object with ``emit(stamp_ns,
+        #: x_hat, y, u_applied)``; None: not on estimates). The sensors' readings go out
+        #: with their state (the plant's ``sensors``, the reading the kernel made).
         self.estimate_tap = None
+        if self.estimation is not None:
+            if self.ring is None:
+                raise ValueError(
+                    "sensors_file: the chained deployment on estimates needs the compiled "
+                    "chain (numba and the paper's controllers); expected --deployment "
+                    "separate or composed for this run")
+            self.estimate_tap = _EstimateTap(self, nodes[ESTIMATOR])
         self._thread = None
         self.error = None
 
@@ -202,6 +210,8 @@ class ChainedStack:
                                                       False)]
         taps += [(nodes[n], "out_pub", True) for n in ("slow_controller", "fast_controller",
                                                        "torque_summer")]
+        if getattr(plant, "sensors_pub", None) is not None:  # on estimates
+            taps += [(plant, "sensors_pub", True), (nodes[ESTIMATOR], "out_pub", True)]
         for node, attr, control in taps:
             pub = getattr(node, attr)
             if attr == "marker_pub":  # typed (no layout): recorded from DDS as it is sent
@@ -683,9 +693,15 @@ class _Ring:
                     if interval:
                         loop.jitter.add(abs(interval - period_ns))
                     loop.lag_counts[0] += 1  # stepped with the answer to its state
-                sent |= stack._send_state((k, stamp, x, ua, False), behind)
+                # on estimates the plant's sensors carry the reading the kernel made of it
+                state = ((k, stamp, x, ua, False) if estimator is None else
+                         (k, stamp, x, ua, False, self.SY[row].copy()))
+                sent |= stack._send_state(state, behind)
             else:  # the state the loop started from, published before (the kernel has a copy)
                 x = plant.sim.x
+                stack.stamp = stamp
+                stack.send[0] = not behind
+                stack.send[1] = not behind and k % stack.publish_every == 0
             if estimator is not None and np.isfinite(self.SXH[row, 0]):
                 estimator.emit(stamp, self.SXH[row], self.SY[row], ua if st[
                     _L.ST_HAS_STATE] else loop.u_applied)
@@ -712,6 +728,23 @@ class _Ring:
             loop.k = int(self.ST[last_row, _L.ST_K])
             loop.counts["steps"] = int(self.stats[_L.S_STEPS])
             loop.counts["overruns"] = int(self.stats[_L.S_OVERRUNS])
+
+
+class _EstimateTap:
+    """The state estimator's output in the chained loop: the kernel's estimate of a record,
+    packed by the estimator node (``state_estimate``, the layout of ``joint_states``) and
+    sent through its tap (recorded; to DDS when the record's control topics go)."""
+
+    __slots__ = ("stack", "node")
+
+    def __init__(self, stack, node):
+        self.stack, self.node = stack, node
+
+    def emit(self, stamp_ns: int, x_hat, _y, u_applied) -> None:
+        node = self.node
+        node.last_stamp_ns = stamp_ns
+        node.counts["processed"] += 1
+        node.out_pub.publish(node.pack(stamp_ns, x_hat, u_applied))
 
 
 #: Periods of sensor noise drawn before a run on estimates (then it repeats: 17 min at 1 kHz).
@@ -764,10 +797,13 @@ def _fifo() -> bool:
 def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float = 6.0,
                 mode: str = "lockstep", params_file=None, record_dir=None, context=None, *,
                 control_period: float = 0.001, executor: str = "events",
-                timeout: float | None = None, extra: dict | None = None):
+                timeout: float | None = None, extra: dict | None = None,
+                sensors: str = "", allow_unobservable: bool = False):
     """Run the chained deployment in this process and return its Samples (as
     :func:`flex_bringup.stack.run_in_process`; ``meta`` adds :meth:`ChainedStack.stats`:
-    the publisher side's counts, the chain's CPU per period, the loop's work)."""
+    the publisher side's counts, the chain's CPU per period, the loop's work). ``sensors``:
+    a sensor file, the run on estimates (the plant's sensors and the estimator inside the
+    compiled loop)."""
     from .config import run_overrides
     from .stack import samples_from_nodes
 
@@ -778,7 +814,8 @@ def run_chained(controller: str = "sclc", gains: str = "tuned", duration: float 
     overrides = run_overrides(controller, gains, mode, duration, str(params_file or ""),
                               control_period=control_period, executor=executor,
                               recorder=RECORDER if record_dir else "", bag=str(record_dir or ""),
-                              deployment="chained", extra=extra)
+                              deployment="chained", extra=extra, sensors=str(sensors or ""),
+                              allow_unobservable=allow_unobservable)
     timeout = 60.0 + 0.05 * duration / control_period if timeout is None else timeout
     nodes, ex, stack = {}, None, None
     try:

@@ -149,9 +149,6 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         if not source:
             raise ValueError("--source: expected the name of the node that publishes "
                              "joint_states (the arm's driver)")
-    if sensors and deployment == "chained":
-        raise ValueError("--sensors: the chained deployment does not run the state "
-                         "estimator yet; expected --deployment separate or composed")
     slow_kind, fast_kind = CONTROLLERS[controller]
     # No node needs /clock: the state stamps are the time base (diagnostics carry the
     # newest answered stamp), so none subscribes to it (messages cut: docs/PERFORMANCE.md).

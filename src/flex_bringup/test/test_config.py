@@ -166,8 +166,9 @@ def test_an_external_arm_on_estimates_reads_the_drivers_sensors():
     assert ov[ESTIMATOR]["source.sensors"] == "arm_driver"
     assert ov["slow_controller"]["source.joint_states"] == ESTIMATOR
     assert ov["lifecycle_manager"]["state_topic"] == "sensors"
-    with pytest.raises(ValueError, match="chained deployment does not run the state"):
-        run_overrides("snhc", deployment="chained", sensors=QUANSER)
+    # chained: the sensors and the estimator run inside the loop's process (its nodes)
+    ov = run_overrides("snhc", deployment="chained", sensors=QUANSER)
+    assert ov["plant"]["sensors_file"] == ov[ESTIMATOR]["sensors_file"] == str(QUANSER)
 
 
 def test_a_sensor_file_is_checked_before_the_run(tmp_path):

@@ -124,6 +124,12 @@ def build_stack(controller: str = "snhc", gains: str = "tuned", params: ArmParam
 
         estimation = Estimation(sim.model, ArmModel(design), sensors, dt,
                                 allow_unobservable=allow_unobservable)
+        if trajectory is None:
+            # As every deployment's trajectory (it holds the posture it measures): the
+            # motion starts at the first estimate's link angles, not the true ones.
+            start = x0 if x0 is not None else np.zeros(sim.model.nx)
+            first = estimation.first_estimate(start, np.zeros(2))
+            traj = QuinticTrajectory(first[0:2], paper.thetaf, paper.duration)
     return Stack(params, sim, traj, slow_c, fast_c, TorqueSummer(None), controller, gains,
                  feedback, env, estimation, x0)
 

@@ -126,9 +126,6 @@ def cmd_run(a) -> int:
         raise UserError("--source: only with --plant external")
     if a.allow_unobservable and not a.sensors:
         raise UserError("--allow-unobservable: only with --sensors FILE")
-    if a.sensors and a.deployment == "chained":
-        raise UserError("--sensors: the chained deployment does not run the state "
-                        "estimator yet; expected --deployment separate or composed")
     if a.stamps == "clock" and a.mode != "realtime":
         raise UserError("--stamps clock (the simulator as a driver): expected --mode "
                         f"realtime, got {a.mode}")

@@ -196,11 +196,13 @@ class PlantNode(FlexNode):
     def _supervise(self):
         now = self.now_ns()
         if self.loop.status == "waiting":
-            if self.loop.clock_stamps:  # a driver: no handshake, its clock's stamps
+            if self.loop.clock_stamps:  # a driver's stamps: its ROS clock's
                 self.loop.stamp_offset_ns = self.get_clock().now().nanoseconds - now
-                self.loop.start(now)
-            else:
-                self.loop.on_graph(self.missing(), now)
+            # The handshake in every mode: a driver would start at once, but then the
+            # recorder (and every node) misses the states sent before its match completes
+            # (measured: the first 0.1 s of a realtime run missing from the bag while the
+            # trajectory had answered them). The chained loop waits the same way.
+            self.loop.on_graph(self.missing(), now)
             if self.loop.running and not self.lockstep:
                 self._ticker = self.create_timer(self.control_period, self._tick,
                                                  clock=self.steady)
