@@ -1,7 +1,7 @@
 """``flexarm bench --hardware``: the hardware path's figures, measured (docs/HARDWARE.md).
 
 The simulator in hardware style (``stamps: clock``: its ROS clock as stamps, its own timer,
-the newest command, no handshake) stands in for a driver; each figure is a ratio of two
+the newest command, no wait for an answer) stands in for a driver; each figure is a ratio of two
 runs of this one call (the same machine, the same minute), never a bound held against a
 constant. The JSON (``--json``) has exactly these keys::
 

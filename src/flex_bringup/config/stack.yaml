@@ -14,7 +14,7 @@
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
     substeps: 4  # RK4 substeps per control period (read-only)
     theta0: [0.0, 0.0]  # initial link angles θ(0), at rest (the rotors at the same angles: δ = 0, q = 0) [rad] (read-only)
-    stamps: 'sim'  # sim: state k stamped k * control_period (lockstep or realtime); clock: hardware style, as a driver (realtime only: stamps from the ROS clock, states from its own timer over the measured interval, the newest command applied, no handshake) (read-only)
+    stamps: 'sim'  # sim: state k stamped k * control_period (lockstep or realtime); clock: hardware style, as a driver (realtime only: stamps from the ROS clock, states from its own timer over the measured interval, the newest command applied, no wait for an answer) (read-only)
     period_jitter: 0.0  # stamps clock: each timer period is control_period * (1 + U(-j, j)) (read-only)
     drop_rate: 0.0  # stamps clock: share of states stepped but not published (read-only)
     repeat_rate: 0.0  # stamps clock: share of states published twice (read-only)

@@ -82,7 +82,8 @@ PLANT_PARAMS = (
     ParamSpec("stamps", "sim", "sim: state k stamped k * control_period (lockstep or "
               "realtime); clock: hardware style, as a driver (realtime only: stamps from the "
               "ROS clock, states from its own timer over the measured interval, the newest "
-              "command applied, no handshake)", choices=("sim", "clock"), read_only=True),
+              "command applied, no wait for an answer)", choices=("sim", "clock"),
+              read_only=True),
     ParamSpec("period_jitter", 0.0, "stamps clock: each timer period is control_period * "
               "(1 + U(-j, j))", lo=0.0, hi=0.9, read_only=True),
     ParamSpec("drop_rate", 0.0, "stamps clock: share of states stepped but not published",

@@ -30,7 +30,8 @@ overruns, real-time factor < 1) but the state, the reference and every answer ke
 time.
 
 Hardware style (``stamps='clock'``, realtime only): the loop behaves as a driver of a real
-arm does. It starts at once (no handshake, no wait for a first answer), stamps each state
+arm does. It starts once the graph is complete (the node's handshake: every reader matched, so
+the bag holds every state; no wait for a first answer), stamps each state
 with its clock (the injected time plus :attr:`PlantLoop.stamp_offset_ns`: the node's ROS
 clock), steps the arm over the *measured* interval since the previous tick (the arm moves
 in real time, whatever the timer did) and applies the newest command that arrived (a
