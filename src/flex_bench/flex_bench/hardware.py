@@ -191,8 +191,10 @@ def second_goal(workdir: Path, rate_hz: float = 500.0) -> dict:
 def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0.05) -> dict:
     """The state-lost figure: the summer on its own executor thread, its inputs from a
     feeder node (another executor, this thread) at ``1/period``; after each burst the
-    inputs stop. ``latency_ms``: from the summer's receipt of its last input to the zero
-    torque's arrival at the feeder; ``from_publish_ms``: from the last input's publish."""
+    inputs stop. ``sent_ms``: from the summer's receipt of its last input to its call that
+    publishes the zero torque (what the summer itself controls); ``latency_ms``: to the zero
+    torque's arrival at the feeder (plus the hop); ``from_publish_ms``: from the last
+    input's publish to that arrival."""
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
@@ -206,7 +208,7 @@ def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0
 
     ctx = Context()
     rclpy.init(context=ctx)
-    latencies, from_publish = [], []
+    latencies, from_publish, sent = [], [], []
     try:
         summer = TorqueSummerNode(context=ctx, parameter_overrides=[
             Parameter("mode", value="realtime"), Parameter("state_timeout", value=state_timeout),
@@ -220,6 +222,14 @@ def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0
             return receive(slot, msg, parse)
 
         summer.receive = timed_receive
+        zeros = []
+        send_zero = summer.send_zero
+
+        def timed_send_zero(*args, **kwargs):  # when the summer publishes its zero torque
+            zeros.append(time.monotonic())
+            return send_zero(*args, **kwargs)
+
+        summer.send_zero = timed_send_zero
         io = rclpy.create_node("bench_feeder", context=ctx)
         slow = io.create_publisher(JointState, "slow_torque", control_qos())
         fast = io.create_publisher(JointState, "fast_torque", control_qos())
@@ -247,7 +257,7 @@ def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0
                 t_next = last_in + period
                 while time.monotonic() < t_next:
                     ex.spin_once(timeout_sec=max(0.0, t_next - time.monotonic()))
-            n0 = len(got)
+            n0, z0 = len(got), len(zeros)
             t_end = time.monotonic() + 1.0
             zero = None
             while zero is None and time.monotonic() < t_end:
@@ -256,6 +266,7 @@ def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0
             seen = max((t for t in received if t <= (zero or t_end)), default=last_in)
             latencies.append(np.nan if zero is None else (zero - seen) * 1e3)
             from_publish.append(np.nan if zero is None else (zero - last_in) * 1e3)
+            sent.append((zeros[z0] - seen) * 1e3 if len(zeros) > z0 else np.nan)
             while time.monotonic() < t_end:  # settle before the next burst
                 ex.spin_once(timeout_sec=0.01)
                 if zero is not None and time.monotonic() - zero > 0.1:
@@ -273,7 +284,8 @@ def state_lost(trials: int = 20, period: float = 0.002, state_timeout: float = 0
 
     return {"state_timeout_s": state_timeout, "period_s": period, "trials": trials,
             "missed": int(np.isnan(np.asarray(latencies)).sum()),
-            "latency_ms": pct(latencies), "from_publish_ms": pct(from_publish),
+            "sent_ms": pct(sent), "latency_ms": pct(latencies),
+            "from_publish_ms": pct(from_publish),
             "bound_ms": round((state_timeout + 2 * period) * 1e3, 3)}
 
 
@@ -400,9 +412,10 @@ def format_hardware(res: dict) -> str:
                  f"{pair(sg.get('rms_e_ratio'))} (accepted {sg.get('accepted')}, "
                  f"{sg.get('outcome')})", "followed; ≤ 1.5×"))
     sl = res.get("state_lost", {})
-    lat = sl.get("latency_ms", {})
-    rows.append(("state lost: zero torque after the last input [ms] p50 / p99 / max",
-                 f"{lat.get('p50')} / {lat.get('p99')} / {lat.get('max')} "
+    lat, snt = sl.get("latency_ms", {}), sl.get("sent_ms", {})
+    rows.append(("state lost: zero torque sent after the last input [ms] p50 / p99 / max; "
+                 "received max",
+                 f"{snt.get('p50')} / {snt.get('p99')} / {snt.get('max')}; {lat.get('max')} "
                  f"({sl.get('trials')} trials, {sl.get('missed')} missed)",
                  f"≤ {sl.get('bound_ms')} ms"))
     for period, f in res.get("fixed_dt", {}).items():

@@ -694,8 +694,16 @@ class _Ring:
                         loop.jitter.add(abs(interval - period_ns))
                     loop.lag_counts[0] += 1  # stepped with the answer to its state
                 # on estimates the plant's sensors carry the reading the kernel made of it
-                state = ((k, stamp, x, ua, False) if estimator is None else
-                         (k, stamp, x, ua, False, self.SY[row].copy()))
+                # (a state the loop ended on is not read there: its reading from the same
+                # noise row, as the kernel would have made it)
+                if estimator is None:
+                    state = (k, stamp, x, ua, False)
+                else:
+                    y = self.SY[row].copy()
+                    if not np.isfinite(y).all():
+                        est = stack.estimation
+                        y = est.read(x, k % len(est.W), ua)
+                    state = (k, stamp, x, ua, False, y)
                 sent |= stack._send_state(state, behind)
             else:  # the state the loop started from, published before (the kernel has a copy)
                 x = plant.sim.x
