@@ -220,3 +220,16 @@ def test_the_chained_deployment_runs_the_estimator_inside_its_loop(lockstep, tmp
         a, b = getattr(got, key), getattr(want, key)
         scale = np.abs(b).max(0) + 1e-12
         assert (np.abs(a - b) / scale).max() < 1e-7, key
+
+
+def test_chained_realtime_on_estimates_records_every_state(tmp_path):
+    """Chained, real time: the loop ends on a state it never answers; its sensors reading
+    still goes out (from the same noise row), so every state in the bag has one and the
+    run ends with exit 0 (a NaN reading there stopped the publisher side)."""
+    summary = _run(tmp_path / "rt", "--deployment", "chained", "--mode", "realtime")
+    assert summary["outcome"] == "finished", summary["cause"]
+    bag = tmp_path / "rt" / "bag"
+    states, sensors = _read(bag, "/joint_states"), _read(bag, "/sensors")
+    assert sorted(sensors) == sorted(states) and len(states) == summary["samples"]
+    assert all(np.isfinite(m.position).all() for m in sensors.values())
+    assert summary["estimate"]["q_rms_error_ratio"] <= 0.10, summary["estimate"]
