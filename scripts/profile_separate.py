@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Where the separate deployment's CPU goes: the measurements of docs/PERFORMANCE-separate.md.
+"""Where the separate deployment's CPU goes: the measurements of docs/PERFORMANCE.md.
 
 Run with the worktree's interpreter (``.venv/bin/python scripts/profile_separate.py ...``)
 and a private domain (``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
@@ -21,7 +21,8 @@ and a private domain (``ROS_DOMAIN_ID``, ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHO
     A stand-in plant (node ``plant``): ``joint_states`` as serialized CDR at RATE Hz for
     SECONDS, counting the ``reference`` answers; to feed one node (``trajectory``) alone.
     ``--burst N`` sends N states back to back every N / RATE s (the same messages per
-    second, fewer wake-ups).
+    second, fewer wake-ups). ``--pid PID``: the fed node's CPU and wake-ups per thread over
+    the feed's middle (from 2 s after the start to 2 s before the end), as ``threads``.
 """
 
 from __future__ import annotations
@@ -197,6 +198,25 @@ def cmd_feed(args) -> int:
             time.sleep(0.05)
         time.sleep(1.0)  # the subscriber's graph learns this node (its source guard)
         print("feeding", flush=True)
+        watcher = None
+        if args.pid:
+            def watch():
+                time.sleep(2.0)
+                window = max(args.seconds - 4.0, 0.5)
+                first = thread_sample(args.pid)
+                time.sleep(window)
+                last = thread_sample(args.pid)
+                rows = []
+                for tid, (comm, ns, sw) in last.items():
+                    _, ns0, sw0 = first.get(tid, (comm, 0, 0))
+                    rows.append((comm, (ns - ns0) / window / 1e6, (sw - sw0) / window))
+                rows.sort(key=lambda r: -r[1])
+                print(f"pid {args.pid}: {sum(r[1] for r in rows):.1f} ms/s; " + "; ".join(
+                    f"{c} {ms:.1f} ms/s {w:.0f} wake-ups/s" for c, ms, w in rows if ms >= 0.5),
+                    flush=True)
+
+            watcher = threading.Thread(target=watch, daemon=True)
+            watcher.start()
         x, u = np.zeros(2 * (4 + 2 * params.modes)), np.zeros(2)
         period_ns = int(round(1e9 / args.rate))
         k0 = int(time.monotonic()) * 1_000_000_000  # stamps grow from feed to feed
@@ -211,6 +231,8 @@ def cmd_feed(args) -> int:
                 pub.publish(packer.encode(x, u, k0 + sent * period_ns))
                 sent += 1
         time.sleep(0.2)
+        if watcher is not None:
+            watcher.join(5.0)
     finally:
         stop.set()
         spinner.join(1.0)
@@ -246,6 +268,8 @@ def main(argv=None) -> int:
     p.add_argument("rate", type=float, help="states per second [Hz]")
     p.add_argument("seconds", type=float, help="how long [s]")
     p.add_argument("--burst", type=int, default=1, help="states sent back to back")
+    p.add_argument("--pid", type=int, default=0,
+                   help="also the CPU per thread of this process (the fed node)")
     p.set_defaults(fn=cmd_feed)
     args = parser.parse_args(argv)
     for name, lo in (("rate", 1e-3), ("seconds", 1e-3), ("window", 1e-3), ("burst", 1),

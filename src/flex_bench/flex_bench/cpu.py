@@ -21,7 +21,8 @@ Two measurements, both on the running machine (nothing here is a bound or a pass
   within minutes. Beside it ``floor_at_rate_ms``: the same pattern at a floor measured at
   the run's own rate. A message costs more the longer its process slept before it (the
   caches are cold after a sleep on a shared machine: measured 2-3x more at 250 Hz than at
-  1 kHz, docs/PERFORMANCE-separate.md), so the 1 kHz floor understates a 250 Hz run.
+  1 kHz, docs/PERFORMANCE.md, "Where the separate
+  deployment's CPU goes"), so the 1 kHz floor understates a 250 Hz run.
   Per process: ``cpu_per_period_ms_by_process`` and ``cpu_ms_per_s_by_process`` (CPU per
   wall second of the window), with ``steps_per_s`` (steps per wall second).
 * :func:`fit_cpu` -- a part per period and a per-second constant per process, fitted to
