@@ -184,16 +184,40 @@ def test_no_node_asks_for_deadline_events(ros_context):
     (rmw_fastrtps#890): no stack endpoint sets a deadline (misses are counted from the gaps
     between stamps instead)."""
     from flex_bringup.config import node_classes
+    from flex_msgs_util.names import ESTIMATOR
 
+    sensors = str(Path(__file__).resolve().parents[1] / "src" / "flex_plant_sim" / "config"
+                  / "sensors_quanser_2dsfl.yaml")
     for name, cls in node_classes().items():
         if name == "recorder":
             continue
-        node = cls(context=ros_context, parameter_overrides=_params(mode="realtime"))
+        extra = {"sensors_file": sensors} if name == ESTIMATOR else {}
+        node = cls(context=ros_context, parameter_overrides=_params(mode="realtime", **extra))
         try:
             for ep in list(node.publishers) + list(node.subscriptions):
                 assert ep.qos_profile.deadline.nanoseconds in (0, 2**63 - 1), (name, ep)
         finally:
             node.destroy_node()
+
+
+def test_a_destroyed_managed_node_leaves_the_graph(ros_context):
+    """rclpy 7.1.6's LifecycleNode keeps its state machine, and with it the rcl node, after
+    destroy_node: the node stayed in the graph until the context shut down, and a later run
+    on the domain was refused. ManagedNode destroys the state machine too."""
+    probe = rclpy.create_node("graph_probe", context=ros_context)
+    try:
+        node = TrajectoryNode("traj_to_destroy", context=ros_context)
+        deadline = time.monotonic() + 5.0
+        while "traj_to_destroy" not in probe.get_node_names() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert "traj_to_destroy" in probe.get_node_names()
+        node.destroy_node()
+        deadline = time.monotonic() + 5.0
+        while "traj_to_destroy" in probe.get_node_names() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert "traj_to_destroy" not in probe.get_node_names()
+    finally:
+        probe.destroy_node()
 
 
 def test_refused_realtime_settings_give_one_clear_line():

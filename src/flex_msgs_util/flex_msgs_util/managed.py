@@ -239,7 +239,15 @@ class ManagedNode(_FlexCore, LifecycleNode):
                 self.deactivate()
             except Exception as exc:  # noqa: BLE001 - shutting down: log and go on
                 self.get_logger().error(f"deactivate on shutdown failed: {one_line(exc)}")
-        return super().destroy_node()
+        result = super().destroy_node()
+        # rclpy 7.1.6's LifecycleNode does not destroy its state machine, which holds the
+        # rcl node: the node stayed in the graph until the context shut down (a test that
+        # built and destroyed nodes in-process left them on its domain, and the next run
+        # there was refused as "already has stack nodes"). Destroy it here.
+        machine = getattr(self, "_state_machine", None)
+        if machine is not None:
+            machine.destroy_when_not_in_use()
+        return result
 
 
 class PairingNode(ManagedNode):
