@@ -25,7 +25,7 @@ pytest.importorskip("foxglove")
 
 from flex_foxglove.client import FoxgloveClient  # noqa: E402
 from flex_foxglove.preview import LAYOUT, layout_topics, load_layout  # noqa: E402
-from flex_msgs_util.names import TOPICS  # noqa: E402
+from flex_msgs_util.names import SENSORS_TOPIC, STATE_ESTIMATE_TOPIC, TOPICS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
@@ -33,7 +33,10 @@ ROOT = Path(__file__).resolve().parents[3]
 FLEXARM = [sys.executable, "-m", "flex_cli.main"]
 SCRIPT = ROOT / "src" / "flex_bringup" / "scripts" / "run_stack.sh"
 #: Every topic of the stack, fully qualified.
-STACK_TOPICS = sorted(t if t.startswith("/") else f"/{t}" for t in TOPICS)
+#: The topics of a run on the true state (``sensors`` and ``state_estimate`` exist only on
+#: estimates, ``--sensors FILE``).
+STACK_TOPICS = sorted(t if t.startswith("/") else f"/{t}" for t in TOPICS
+                      if t not in (SENSORS_TOPIC, STATE_ESTIMATE_TOPIC))
 DURATION = 1.5
 
 
