@@ -245,11 +245,7 @@ def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None
     controller manager, and gets its defaults: SCHED_FIFO priority
     :data:`REALTIME_PRIORITY`, and the last CPU when there is more than one (the
     executor, DDS and recorder threads keep the others; on 2 cores a normal-priority loop
-    loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). The separate
-    deployment in real time gets the same priority on every node that answers the loop,
-    on any CPU (five processes: none pinned), the recorder at normal priority (measured,
-    500 Hz, three 24 s runs each: rtf 0.984-0.986 -> 0.9991-0.9995, within two periods
-    0.50-0.63 -> 0.90-0.95, overruns 328-411 -> 7-10, every state in the bag). Every
+    loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). Every
     other run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE)
     are logged as a warning and the run goes on with normal scheduling.
 
@@ -260,8 +256,7 @@ def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None
     """
     loop = mode == "realtime" and deployment == "chained"
     if rt_priority is None:
-        rt_priority = (REALTIME_PRIORITY if mode == "realtime"
-                       and deployment in ("chained", "separate") else 0)
+        rt_priority = REALTIME_PRIORITY if loop else 0
     if not 0 <= int(rt_priority) <= 99:
         raise ValueError(f"rt_priority: expected 0..99 (0 = normal scheduling), got "
                          f"{rt_priority!r}")

@@ -164,9 +164,8 @@ def run_experiment(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: s
         (for a run started from a thread).
     rt_priority, cpu : int, optional
         The control loop's SCHED_FIFO priority (0 = normal) and CPU (-1 = any); None: the
-        defaults of :func:`flex_bringup.config.realtime_defaults` (realtime: priority 50,
-        on the last CPU for the chained deployment, on any CPU for the separate one's loop
-        nodes; normal scheduling otherwise).
+        defaults of :func:`flex_bringup.config.realtime_defaults` (priority 50 on the last
+        CPU for the chained deployment in realtime, normal scheduling otherwise).
     foxglove : int, optional
         Start the Foxglove bridge beside the nodes on this port (0 = any free port; None =
         no bridge); ``foxglove_host`` its address (default 127.0.0.1).

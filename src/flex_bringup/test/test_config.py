@@ -54,8 +54,7 @@ def test_an_external_arm_gets_the_summer_saturated_at_its_torque_limit(tmp_path)
 
 
 def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypatch):
-    """Like ros2_control_node's thread (priority 50): the chained loop on the last CPU, the
-    separate deployment's loop nodes on any CPU (never the recorder)."""
+    """Like ros2_control_node's thread (priority 50), only where one loop is the stack."""
     import os
 
     from flex_bringup.config import REALTIME_PRIORITY, realtime_defaults
@@ -63,13 +62,9 @@ def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypat
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     assert REALTIME_PRIORITY == 50
     assert realtime_defaults("realtime", "chained") == (50, 1)
-    assert realtime_defaults("realtime", "separate") == (50, -1)
-    for mode, dep in (("lockstep", "chained"), ("realtime", "composed"),
-                      ("lockstep", "separate"), ("lockstep", "composed")):
+    for mode, dep in (("lockstep", "chained"), ("realtime", "separate"),
+                      ("realtime", "composed"), ("lockstep", "separate")):
         assert realtime_defaults(mode, dep) == (0, -1), (mode, dep)
-    ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b")
-    assert ov["slow_controller"]["rt_priority"] == 50 and ov["slow_controller"]["cpu"] == -1
-    assert "rt_priority" not in ov["recorder"] and "cpu" not in ov["recorder"]
     assert realtime_defaults("realtime", "chained", 0) == (0, -1)  # off: no pinning either
     assert realtime_defaults("realtime", "chained", 20, -1) == (20, -1)
     assert realtime_defaults("realtime", "separate", 30, 0) == (30, 0)  # as asked
@@ -83,7 +78,7 @@ def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypat
     ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b",
                        rt_priority=10, cpu=1)
     assert ov["recorder"]["cpu"] == 0
-    assert "rt_priority" not in run_overrides("snhc", "tuned", "lockstep", 1.0)["plant"]
+    assert "rt_priority" not in run_overrides("snhc", "tuned", "realtime", 1.0)["plant"]
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
     assert realtime_defaults("realtime", "chained") == (50, -1)  # one CPU: nothing to pin
     with pytest.raises(ValueError, match=r"rt_priority: expected 0..99"):

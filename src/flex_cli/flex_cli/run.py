@@ -188,12 +188,12 @@ def add_commands(sub) -> None:
                    help="rclpy executor of the nodes")
     p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
                    help="SCHED_FIFO priority 0..99 of the control loop (0 = normal; "
-                        "default: 50 in realtime for the chained loop and for every "
-                        "separate node that answers it, as ros2_control_node's thread, else "
-                        "0; refused without CAP_SYS_NICE: a warning in the log)")
+                        "default: 50 for --deployment chained --mode realtime, as "
+                        "ros2_control_node's thread, else 0; refused without CAP_SYS_NICE: "
+                        "a warning in the log)")
     p.add_argument("--cpu", type=cpu_arg, default=None, metavar="K",
                    help="pin the control loop to CPU K (-1 = any; default: the last CPU "
-                        "for the chained loop in realtime, else any)")
+                        "when the loop gets a SCHED_FIFO priority by default, else any)")
     g = p.add_argument_group("an external arm, and the simulator as a driver "
                              "(docs/HARDWARE.md)")
     g.add_argument("--plant", choices=("sim", "external"), default="sim",
