@@ -713,6 +713,10 @@ class _Ring:
             if estimator is not None and np.isfinite(self.SXH[row, 0]):
                 estimator.emit(stamp, self.SXH[row], self.SY[row], ua if st[
                     _L.ST_HAS_STATE] else loop.u_applied)
+                # taken: the kernel writes these rows only on a good estimate, so a row it
+                # reuses without one (a fault) must not show this period's values again
+                self.SXH[row, 0] = np.nan
+                self.SY[row, :] = np.nan
             if st[_L.ST_ANSWERED]:
                 out = self.SR[row]
                 t = (stamp - self.origin) * 1e-9 if loop.clock_stamps else k * dt
