@@ -197,6 +197,34 @@ def test_an_external_driver_is_controlled_from_where_its_arm_is(tmp_path, domain
         _stop(driver)
 
 
+def test_the_simulator_as_a_driver_is_an_external_arm(tmp_path, domain):
+    """Our plant in driver style (``stamps: clock``, node name ``plant``, started alone)
+    driven by ``--plant external --source plant``: the stack waits for its states, the
+    plant waits for the stack's graph, the run finishes with the manager's account (the
+    driver's own diagnostics, still 'running', are not the run's outcome) and tracks."""
+    log = open(tmp_path / "plant.log", "w")  # noqa: SIM115 - closed with the process
+    plant = subprocess.Popen([str(Path(sys.executable).parent / "plant"), "--ros-args",
+                              "-p", "mode:=realtime", "-p", "stamps:=clock",
+                              "-p", "control_period:=0.002", "-p", "duration:=120.0"],
+                             env=_env(domain), stdout=log, stderr=subprocess.STDOUT)
+    try:
+        run_dir = tmp_path / "run"
+        r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "plant",
+                            "--rate", "500", "--duration", "2", "--run-dir", str(run_dir),
+                            "--quiet", "--json"], env=_env(domain), capture_output=True,
+                           text=True, timeout=600)
+        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+        summary = json.loads(r.stdout)
+        assert summary["outcome"] == "finished", summary["cause"]
+        # (after the 2 s the stack sends zero torque mid-motion: the simulated arm coasts
+        # on and may reach its joint limit later, which is the driver's own business)
+        m = summary["metrics"]
+        assert max(m["e1_rms_rad"], m["e2_rms_rad"]) < 0.02, m
+    finally:
+        _stop(plant)
+        log.close()
+
+
 #: The driver's sensors as a sensor file: the Quanser-like one without its 1 kHz rate (the
 #: driver runs at 500 Hz).
 DRIVER_SENSORS = """\

@@ -79,6 +79,10 @@ def bag_to_samples(bag_dir, params=None) -> Samples:
         # active): the rows begin at the first state answered with a reference.
         origin = min(refs)
         stamps = [s for s in stamps if s >= origin]
+    if last_manager is not None:
+        # An external arm's run: the manager's account is the run's, even when the driver
+        # is our own simulator (named plant, still running when the stack stops).
+        last_plant = None
     if last_plant is None and last_manager is not None:
         # ... and they end with the experiment: the manager's last counted state (a driver
         # keeps publishing while the stack shuts down)
