@@ -262,8 +262,10 @@ def test_chained_realtime_with_the_clock_as_stamps_tracks_as_the_sim_stamps_do()
     assert got.outcome == "finished", got.meta.get("cause")
     stamps = np.asarray(got.stamps_ns)
     assert stamps[0] > 1_700_000_000 * 10**9  # the epoch's clock, not k x period
-    step = np.diff(stamps)
-    assert (step > 0).all() and abs(np.median(step) - 1_000_000) < 50_000
+    # wall-clock stamps, increasing, and the motion time is measured on them (their spacing
+    # is the machine's: a loaded CI machine gave a median of 1.25 ms, so no bound on it)
+    assert (np.diff(stamps) > 0).all()
+    np.testing.assert_allclose(got.t, (stamps - stamps[0]) * 1e-9, rtol=0, atol=1e-9)
     assert got.t[0] == 0.0 and abs(got.t[-1] - 1.0) < 0.01
     lockstep = offline("sclc", 1.0)
     ratio = _rms_e(got) / _rms_e(lockstep)
