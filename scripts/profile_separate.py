@@ -76,6 +76,18 @@ def thread_sample(pid: int) -> dict:
     return out
 
 
+def thread_rows(first: dict, last: dict, wall: float) -> list[dict]:
+    """Per thread between two :func:`thread_sample` calls ``wall`` seconds apart: CPU [ms
+    per s] and wake-ups per second, the busiest first."""
+    rows = []
+    for tid, (comm, ns, sw) in last.items():
+        _, ns0, sw0 = first.get(tid, (comm, 0, 0))
+        rows.append({"thread": comm, "tid": tid, "cpu_ms_per_s": (ns - ns0) / wall / 1e6,
+                     "wakeups_per_s": (sw - sw0) / wall})
+    rows.sort(key=lambda r: -r["cpu_ms_per_s"])
+    return rows
+
+
 def cmd_threads(args) -> int:
     root = Path(args.run_dir)
     deadline = time.monotonic() + args.timeout
@@ -97,12 +109,7 @@ def cmd_threads(args) -> int:
     wall = t1 - t0
     table = {}
     for name in pids:
-        rows = []
-        for tid, (comm, ns, sw) in last[name].items():
-            _, ns0, sw0 = first[name].get(tid, (comm, 0, 0))
-            rows.append({"thread": comm, "tid": tid, "cpu_ms_per_s": (ns - ns0) / wall / 1e6,
-                         "wakeups_per_s": (sw - sw0) / wall})
-        rows.sort(key=lambda r: -r["cpu_ms_per_s"])
+        rows = thread_rows(first[name], last[name], wall)
         table[name] = rows
         total = sum(r["cpu_ms_per_s"] for r in rows)
         print(f"{name} (pid {pids[name]}): {total:.1f} ms/s, {len(rows)} threads")
@@ -205,15 +212,11 @@ def cmd_feed(args) -> int:
                 window = max(args.seconds - 4.0, 0.5)
                 first = thread_sample(args.pid)
                 time.sleep(window)
-                last = thread_sample(args.pid)
-                rows = []
-                for tid, (comm, ns, sw) in last.items():
-                    _, ns0, sw0 = first.get(tid, (comm, 0, 0))
-                    rows.append((comm, (ns - ns0) / window / 1e6, (sw - sw0) / window))
-                rows.sort(key=lambda r: -r[1])
-                print(f"pid {args.pid}: {sum(r[1] for r in rows):.1f} ms/s; " + "; ".join(
-                    f"{c} {ms:.1f} ms/s {w:.0f} wake-ups/s" for c, ms, w in rows if ms >= 0.5),
-                    flush=True)
+                rows = thread_rows(first, thread_sample(args.pid), window)
+                print(f"pid {args.pid}: {sum(r['cpu_ms_per_s'] for r in rows):.1f} ms/s; "
+                      + "; ".join(f"{r['thread']} {r['cpu_ms_per_s']:.1f} ms/s "
+                                  f"{r['wakeups_per_s']:.0f} wake-ups/s" for r in rows
+                                  if r["cpu_ms_per_s"] >= 0.5), flush=True)
 
             watcher = threading.Thread(target=watch, daemon=True)
             watcher.start()
