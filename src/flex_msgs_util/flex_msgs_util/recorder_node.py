@@ -34,6 +34,18 @@ Crash safety
     ``max_unflushed_s`` of data and leaves a folder with ``metadata.yaml``;
     :func:`flex_msgs_util.bag.reindex` completes the file.
 
+Taking in batches (parameter ``take_period``)
+    The subscriptions are :class:`flex_msgs_util.take.PolledSubscription`: no executor
+    wakes for a message. A steady-clock timer takes what has arrived on every topic each
+    ``take_period`` (10 ms) and records the batch in the order of its DDS receive times, so
+    a message without a stamp still gets the newest sim time received before it, and with
+    ``log_time: receive`` the log time is the DDS receive time. In a 500 Hz run the
+    recorder receives about 3000 messages a second; a wake-up per message cost it
+    320-333 ms of CPU a second, batches 170-210 (docs/PERFORMANCE.md). The messages wait
+    in the reader's history (depth 100: 100 ms of a 1 kHz topic, ten takes) and
+    :meth:`RecorderNode.close` takes the last batch before it finalises the bag.
+    ``take_period: 0`` restores a callback per message.
+
 Off the critical path
     Parameter ``cpu`` pins every thread of the recorder's process to one CPU
     (``os.sched_setaffinity``; meant for the recorder's own process: in a composed process
@@ -76,12 +88,19 @@ from .bag import (
 from .msgs import MessageError, get_message_class
 from .node import InfoCallback, check_specs, declare_specs
 from .params import ParamSpec
+from .take import PolledSubscription
 
-__all__ = ["DEFAULT_EXCLUDE", "LOG_TIMES", "SUBSCRIPTION_DEPTH", "SYSTEM_TIME_WINDOW_S",
-           "RecorderNode", "main", "stamped_type"]
+__all__ = ["DEFAULT_EXCLUDE", "DEFAULT_TAKE_PERIOD_S", "LOG_TIMES", "MAX_TAKE_PERIOD_S",
+           "SUBSCRIPTION_DEPTH", "SYSTEM_TIME_WINDOW_S", "RecorderNode", "main",
+           "stamped_type"]
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
 SUBSCRIPTION_DEPTH = 100
+#: Default ``take_period`` [s]: 100 wake-ups a second instead of one per message (about
+#: 3000 a second in a 500 Hz run). At 1 kHz a topic holds 10 of its 100 places between takes.
+DEFAULT_TAKE_PERIOD_S = 0.01
+#: Largest ``take_period`` [s]: a 1 kHz topic must not fill its depth between two takes.
+MAX_TAKE_PERIOD_S = 0.05
 DIAGNOSTICS_PERIOD_S = 1.0
 #: Choices of the ``log_time`` parameter.
 LOG_TIMES = ("sim", "receive")
@@ -163,6 +182,12 @@ class RecorderNode(Node):
                   lo=1024, hi=2**30, read_only=True),
         ParamSpec("cpu", -1, "CPU to pin the recorder's process to (-1 = no pinning)",
                   lo=-1, hi=1023, read_only=True),
+        ParamSpec("rt_priority", 0, "SCHED_FIFO priority of every thread of the recorder's "
+                  "own process, given by main (0 = normal scheduling)", lo=0, hi=99,
+                  read_only=True),
+        ParamSpec("take_period", DEFAULT_TAKE_PERIOD_S, "time between takes of what has "
+                  "arrived on every topic (0 = a callback per message)", unit="s", lo=0.0,
+                  hi=MAX_TAKE_PERIOD_S, read_only=True),
     )
 
     #: Executor of ``main`` (run_node reads it): the EventsExecutor costs about a third of
@@ -217,6 +242,12 @@ class RecorderNode(Node):
         self._diag_timer = self.create_timer(DIAGNOSTICS_PERIOD_S, self.publish_diagnostics,
                                              clock=steady)
         self._timers = [self._discovery_timer, self._diag_timer]
+        self.rt_priority = int(self.get_parameter("rt_priority").value)
+        self.take_period = float(self.get_parameter("take_period").value)
+        self._takes = 0
+        if self.take_period > 0.0:
+            self._timers.append(self.create_timer(self.take_period, self.take_all,
+                                                  clock=steady))
         self.get_logger().info(f"recording to {self.output} (log time: {self.log_time})")
         self.discover()
 
@@ -318,9 +349,12 @@ class RecorderNode(Node):
                 self._warn_once(("add", topic), f"not recording {topic}: {exc}")
                 continue
             self._stamped[topic] = stamped_type(msg_cls)
-            # InfoCallback: the EventsExecutor passes (data, info) as one tuple.
-            callback = InfoCallback(functools.partial(self._on_message, topic))
-            sub = self.create_subscription(msg_cls, topic, callback, qos, raw=True)
+            if self.take_period > 0.0:
+                sub = PolledSubscription(self, msg_cls, topic, qos)
+            else:
+                # InfoCallback: the EventsExecutor passes (data, info) as one tuple.
+                callback = InfoCallback(functools.partial(self._on_message, topic))
+                sub = self.create_subscription(msg_cls, topic, callback, qos, raw=True)
             self._subs[topic] = (sub, qos)
             self.get_logger().info(
                 f"recording {topic} [{type_name}] ({len(offers)} publisher(s), "
@@ -357,12 +391,45 @@ class RecorderNode(Node):
             self._sim_now = stamp
         return stamp
 
-    def _on_message(self, topic, data, info):
+    def take_all(self) -> int:
+        """Take and record what has arrived on every topic; return how many messages.
+
+        The timer of ``take_period`` calls it, and :meth:`close` once more before the
+        subscriptions go, so nothing that arrived is lost. The batch is recorded in the
+        order of its DDS receive times across topics, the order callbacks would have run in
+        (a message without a stamp gets the newest sim time received before it).
+        """
+        with self._lock:
+            if self._closed:
+                return 0
+            return self._take_all()
+
+    def _take_all(self) -> int:
+        batch = []
+        for topic, (sub, _) in list(self._subs.items()):
+            if not isinstance(sub, PolledSubscription):
+                continue
+            while (got := sub.take()) is not None:
+                data, info = got
+                batch.append((info.get("received_timestamp", 0), len(batch), topic, data,
+                              info))
+        batch.sort()
+        for _, _, topic, data, info in batch:
+            self._on_message(topic, data, info, received=True)
+        self._takes += 1
+        return len(batch)
+
+    def _on_message(self, topic, data, info, received=False):
         if self._closed:
             self._dropped += 1
             return
         if self._sim:
             log_time = self._sim_log_time(topic, data)
+        elif received and info.get("received_timestamp", 0) > 0 \
+                and not self.get_clock().ros_time_is_active:
+            # Taken in a batch: the DDS receive time (system clock, as the node clock is
+            # without sim time), not the time of the take.
+            log_time = info["received_timestamp"]
         else:
             log_time = self.get_clock().now().nanoseconds
         publish_time = info.get("source_timestamp") if isinstance(info, dict) else None
@@ -398,9 +465,13 @@ class RecorderNode(Node):
             self._injected.add(topic)
         self._writer.add_topic(topic, type_name, qos_profile_to_yaml(list(offered_qos)))
         self._stamped[topic] = stamped_type(get_message_class(type_name))
-        entry = self._subs.pop(topic, None)
+        with self._lock:
+            entry = self._subs.pop(topic, None)
         if entry is not None:  # subscribed before the injection: the records take over
-            self.destroy_subscription(entry[0])
+            if isinstance(entry[0], PolledSubscription):
+                entry[0].destroy()
+            else:
+                self.destroy_subscription(entry[0])
 
     def write_injected(self, topic: str, data, stamp_ns: int) -> bool:
         """Write one serialized message of an injected topic (any thread).
@@ -453,6 +524,7 @@ class RecorderNode(Node):
                   ("chunks_flushed", self._writer.flush_count),
                   ("unflushed", self._writer.unflushed_count),
                   ("cpu", "-" if self.pinned_cpu is None else self.pinned_cpu),
+                  ("take_period_s", self.take_period), ("takes", self._takes),
                   ("write_errors", self._errors), ("dropped_after_close", self._dropped)]
         values += [(f"count {t}", c) for t, c in sorted(counts.items())]
         status.values = [KeyValue(key=k, value=str(v)) for k, v in values]
@@ -473,11 +545,16 @@ class RecorderNode(Node):
         with self._lock:
             if self._closed:
                 return getattr(self, "output", None)
+            if self._writer is not None:
+                self._take_all()  # what arrived since the last take goes into the bag
             self._closed = True
         for timer in self._timers:
             timer.cancel()
         for sub, _ in list(self._subs.values()):
-            self.destroy_subscription(sub)
+            if isinstance(sub, PolledSubscription):
+                sub.destroy()
+            else:
+                self.destroy_subscription(sub)
         if self._writer is None:
             return None
         self._writer.close()

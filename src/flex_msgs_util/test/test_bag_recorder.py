@@ -128,7 +128,8 @@ def test_recorder_parameters_come_from_the_schema(ros_context, tmp_path):
     specs = RecorderNode.param_specs()
     assert all(isinstance(s, ParamSpec) for s in specs)
     assert [s.name for s in specs] == ["output", "discovery_period", "exclude", "log_time",
-                                       "max_unflushed_s", "chunk_size", "cpu"]
+                                       "max_unflushed_s", "chunk_size", "cpu", "rt_priority",
+                                       "take_period"]
     assert RecorderNode.executor_kind in ("single", "events")
     recorder = RecorderNode(context=ros_context, parameter_overrides=[
         Parameter("output", value=str(tmp_path / "p")),
