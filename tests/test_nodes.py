@@ -234,6 +234,46 @@ def test_refused_realtime_settings_give_one_clear_line():
     assert lines[0].startswith("real-time settings refused:")
 
 
+_WHOLE_PROCESS_PROBE = """
+import json, os, sys, threading
+from flex_msgs_util.node import apply_realtime
+stop = threading.Event()
+before = [threading.Thread(target=stop.wait) for _ in range(2)]
+for t in before:
+    t.start()
+text = apply_realtime(1, -1, whole_process=sys.argv[1] == "1")
+later = threading.Thread(target=stop.wait)
+later.start()
+policy = {int(t): os.sched_getscheduler(int(t)) for t in os.listdir("/proc/self/task")}
+stop.set()
+print(json.dumps({"refused": text, "main": os.sched_getscheduler(0), "fifo": os.SCHED_FIFO,
+                  "before": [policy[t.native_id] for t in before],
+                  "later": policy[later.native_id]}))
+"""
+
+
+@pytest.mark.parametrize("whole", [True, False])
+def test_realtime_settings_of_a_whole_process_reach_its_running_threads(whole):
+    """A node's process of its own puts every thread under SCHED_FIFO (the DDS threads the
+    executor waits for): threads already running get it, threads started later inherit it;
+    the calling thread alone (the chained loop) leaves the others as they are."""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", _WHOLE_PROCESS_PROBE, "1" if whole else "0"],
+                         capture_output=True, text=True, timeout=60, check=True)
+    got = json.loads(out.stdout.strip().splitlines()[-1])
+    if got["refused"]:
+        pytest.skip(f"SCHED_FIFO refused here: {got['refused']}")
+    fifo = got["fifo"]
+    assert got["main"] == fifo and got["later"] == fifo
+    if whole:
+        assert got["before"] == [fifo, fifo]
+    else:
+        assert fifo not in got["before"]
+
+
 def test_plant_parameters_that_must_not_change_are_read_only(ros_context, harness):
     executor, io, add = harness
     plant = _plant(ros_context, add)

@@ -447,7 +447,8 @@ def _bag_topic_counts(bag_dir: Path) -> dict:
 def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | None = None,
                        *, controller: str = "snhc", record: bool = True,
                        mode: str = "realtime", floor_n: int = 1000,
-                       floor_at_rate: dict | bool | None = None) -> dict:
+                       floor_at_rate: dict | bool | None = None,
+                       rt_priority: int | None = None) -> dict:
     """A real-time run of the separate deployment with its CPU per period and its floor.
 
     Parameters
@@ -503,7 +504,8 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     try:
         run_experiment(controller, DEFAULT_GAINS, mode, duration, None, out,
                        deployment="separate", control_period=1.0 / rate_hz, progress=False,
-                       record=record, timeout=120 + 60 * duration, domain=domain)
+                       record=record, timeout=120 + 60 * duration, domain=domain,
+                       rt_priority=rt_priority)
     except RunError as exc:
         return {"error": str(exc)}
     finally:

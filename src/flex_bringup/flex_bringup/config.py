@@ -108,7 +108,8 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     rt_priority, cpu : int or None
         SCHED_FIFO priority and CPU of every node that answers the loop (none runs at a
         lower priority than the loop); the recorder, which answers nothing, gets the next
-        CPU when there is more than one. None (default): :func:`realtime_defaults`.
+        CPU when there is more than one, and in the separate deployment the same priority.
+        None (default): :func:`realtime_defaults`.
     foxglove_port, foxglove_host : int, str
         The Foxglove bridge's port and address (``foxglove_bridge`` section; port -1 = no
         bridge in this run).
@@ -223,6 +224,12 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
         # (and, run in-process, the caller's), where its `cpu` would pin every thread.
         if cpu >= 0 and ncpu > 1 and deployment != "chained":
             out[recorder]["cpu"] = (int(cpu) + 1) % ncpu
+        if rt_priority and deployment == "separate":
+            # The loop's priority: under SCHED_FIFO processes a recorder at normal priority
+            # (or one below) gets only what they leave, too little to keep the bag complete
+            # when the machine is busy (27 % of the messages at 1 kHz, 95 % at 500 Hz on a
+            # loaded host, docs/PERFORMANCE.md).
+            out[recorder]["rt_priority"] = int(rt_priority)
     if foxglove_port >= 0:
         # Like the recorder, on wall time: its timers must run before the first /clock.
         out["foxglove_bridge"] = {"use_sim_time": False, "port": int(foxglove_port),
@@ -232,8 +239,8 @@ def run_overrides(controller: str = "snhc", gains: str = DEFAULT_GAINS, mode: st
     return out
 
 
-#: SCHED_FIFO priority the chained real-time loop asks for by default: that of
-#: ros2_control_node's control thread (its ``thread_priority`` parameter).
+#: SCHED_FIFO priority the real-time chained loop and separate stack ask for by default:
+#: that of ros2_control_node's control thread (its ``thread_priority`` parameter).
 REALTIME_PRIORITY = 50
 
 
@@ -245,23 +252,28 @@ def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None
     controller manager, and gets its defaults: SCHED_FIFO priority
     :data:`REALTIME_PRIORITY`, and the last CPU when there is more than one (the
     executor, DDS and recorder threads keep the others; on 2 cores a normal-priority loop
-    loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). Every
-    other run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE)
-    are logged as a warning and the run goes on with normal scheduling.
+    loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). The separate
+    deployment in real time gets the same priority in every process of the stack, each
+    with all of its threads (the executor and the DDS threads it waits for; the recorder
+    too), on any CPU: at 500 Hz on 2 cores that answers 99.99 % of the states within two
+    periods, against 52-67 % under normal scheduling (docs/PERFORMANCE.md). Every other
+    run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE) are
+    logged as a warning and the run goes on with normal scheduling.
 
     Raises
     ------
     ValueError
         A priority outside 0..99 or a CPU below -1, naming the option.
     """
-    loop = mode == "realtime" and deployment == "chained"
+    realtime = mode == "realtime" and deployment in ("chained", "separate")
     if rt_priority is None:
-        rt_priority = REALTIME_PRIORITY if loop else 0
+        rt_priority = REALTIME_PRIORITY if realtime else 0
     if not 0 <= int(rt_priority) <= 99:
         raise ValueError(f"rt_priority: expected 0..99 (0 = normal scheduling), got "
                          f"{rt_priority!r}")
     if cpu is None:
         ncpu = os.cpu_count() or 1
+        loop = mode == "realtime" and deployment == "chained"
         cpu = ncpu - 1 if loop and rt_priority and ncpu > 1 else -1
     if int(cpu) < -1:
         raise ValueError(f"cpu: expected a CPU number or -1 (any), got {cpu!r}")

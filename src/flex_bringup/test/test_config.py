@@ -53,8 +53,9 @@ def test_an_external_arm_gets_the_summer_saturated_at_its_torque_limit(tmp_path)
     assert "torque_limit" not in run_overrides("snhc")["torque_summer"]  # the plant limits
 
 
-def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypatch):
-    """Like ros2_control_node's thread (priority 50), only where one loop is the stack."""
+def test_the_realtime_loop_asks_for_sched_fifo(monkeypatch):
+    """Like ros2_control_node's thread (priority 50): the chained loop on the last CPU, the
+    separate stack's processes on any CPU."""
     import os
 
     from flex_bringup.config import REALTIME_PRIORITY, realtime_defaults
@@ -62,8 +63,10 @@ def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypat
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
     assert REALTIME_PRIORITY == 50
     assert realtime_defaults("realtime", "chained") == (50, 1)
-    for mode, dep in (("lockstep", "chained"), ("realtime", "separate"),
-                      ("realtime", "composed"), ("lockstep", "separate")):
+    # the separate stack: the same priority in every process, on any CPU
+    assert realtime_defaults("realtime", "separate") == (50, -1)
+    for mode, dep in (("lockstep", "chained"), ("realtime", "composed"),
+                      ("lockstep", "separate")):
         assert realtime_defaults(mode, dep) == (0, -1), (mode, dep)
     assert realtime_defaults("realtime", "chained", 0) == (0, -1)  # off: no pinning either
     assert realtime_defaults("realtime", "chained", 20, -1) == (20, -1)
@@ -78,7 +81,17 @@ def test_the_chained_realtime_loop_asks_for_sched_fifo_on_the_last_cpu(monkeypat
     ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b",
                        rt_priority=10, cpu=1)
     assert ov["recorder"]["cpu"] == 0
-    assert "rt_priority" not in run_overrides("snhc", "tuned", "realtime", 1.0)["plant"]
+    # separate: the recorder takes the loop's priority, or it starves at a saturating rate
+    assert ov["recorder"]["rt_priority"] == 10
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, recorder="recorder", bag="/tmp/b")
+    assert ov["plant"]["rt_priority"] == 50 and ov["recorder"]["rt_priority"] == 50
+    assert ov["plant"]["cpu"] == -1 and "cpu" not in ov["recorder"]
+    ov = run_overrides("snhc", "tuned", "realtime", 1.0, deployment="chained",
+                       recorder="recorder", bag="/tmp/b")
+    assert "rt_priority" not in ov["recorder"]  # in the loop's process, its threads normal
+    assert "rt_priority" not in run_overrides("snhc", "tuned", "realtime", 1.0,
+                                              deployment="composed")["plant"]
+    assert "rt_priority" not in run_overrides("snhc", "tuned", "lockstep", 1.0)["plant"]
     monkeypatch.setattr(os, "cpu_count", lambda: 1)
     assert realtime_defaults("realtime", "chained") == (50, -1)  # one CPU: nothing to pin
     with pytest.raises(ValueError, match=r"rt_priority: expected 0..99"):

@@ -86,9 +86,15 @@ COMMON_PARAMS = (
 )
 
 
-def apply_realtime(priority: int, cpu: int, logger=None) -> str:
-    """Put the calling thread under SCHED_FIFO at ``priority`` (0: leave it) and pin the
-    process to ``cpu`` (-1: leave it), with os.sched_setscheduler / os.sched_setaffinity.
+def apply_realtime(priority: int, cpu: int, logger=None, *, whole_process: bool = False) -> str:
+    """Put the calling thread (or every thread of the process) under SCHED_FIFO at
+    ``priority`` (0: leave it) and pin the process to ``cpu`` (-1: leave it), with
+    os.sched_setscheduler / os.sched_setaffinity.
+
+    ``whole_process`` True also sets the threads that already run (``/proc/self/task``):
+    the middleware's receive and event threads, which a node's executor waits for. A
+    SCHED_FIFO executor over normal-priority DDS threads starves them once the cores are
+    busy (measured in docs/PERFORMANCE.md); threads started later inherit the policy.
 
     Returns '' or the one-line reason why it was refused (also logged as a warning).
     """
@@ -100,8 +106,18 @@ def apply_realtime(priority: int, cpu: int, logger=None) -> str:
         except (OSError, ValueError) as exc:
             problems.append(f"cannot pin to CPU {cpu} ({exc.strerror or exc})")
     if priority:
+        tids = [0]
+        if whole_process:
+            try:
+                tids += [int(t) for t in os.listdir("/proc/self/task")]
+            except OSError:
+                pass  # no /proc: the calling thread only
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+            for tid in tids:
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+                except ProcessLookupError:
+                    continue  # the thread ended meanwhile
         except (OSError, ValueError) as exc:
             problems.append(f"cannot use SCHED_FIFO priority {priority} "
                             f"({getattr(exc, 'strerror', None) or exc}; needs CAP_SYS_NICE "
@@ -868,8 +884,13 @@ def run_node(factory, name: str, args=None) -> int:
             return EXIT["config"]
         kind = (node.p("executor") if isinstance(node, _FlexCore)
                 else getattr(node, "executor_kind", "single"))
+        # A process of its own: every thread of it (the DDS threads the executor waits for
+        # too) under the node's real-time settings.
         if isinstance(node, _FlexCore):
-            apply_realtime(node.p("rt_priority"), node.p("cpu"), node.get_logger())
+            apply_realtime(node.p("rt_priority"), node.p("cpu"), node.get_logger(),
+                           whole_process=True)
+        elif getattr(node, "rt_priority", 0):  # the recorder (pins itself: its `cpu`)
+            apply_realtime(int(node.rt_priority), -1, node.get_logger(), whole_process=True)
         executor = make_executor(kind)
         executor.add_node(node)
         spinning.set()
