@@ -23,6 +23,70 @@ except ImportError:  # numba missing: the estimator uses the numpy reference
 __all__ = ["AVAILABLE", "estimator_step", "estimator_step_dt"]
 
 
+def _jit(fn):
+    """``fn`` compiled (cached, no GIL) when numba works, else ``fn`` itself."""
+    if njit is None:  # pragma: no cover - numba is a pinned dependency
+        return fn
+    return njit(cache=True, nogil=True, error_model="numpy")(fn)
+
+
+def _grid_point_py(grid, theta2):
+    """Interval ``i`` and weight ``w`` of the schedule at |θ2| (wrapped to [0, π], clamped).
+
+    Parameters
+    ----------
+    grid : ndarray (g,)
+        Schedule points θ2 over [0, π] [rad], increasing.
+    theta2 : float
+        Elbow angle θ2 [rad].
+
+    Returns
+    -------
+    i : int
+        Grid interval [i, i + 1].
+    w : float
+        Weight of point i + 1 (that of point i is 1 − w).
+    """
+    g_n = grid.shape[0]
+    t = abs((theta2 + math.pi) % (2.0 * math.pi) - math.pi)
+    t = min(max(t, grid[0]), grid[g_n - 1])
+    i = 0
+    while i < g_n - 2 and grid[i + 1] < t:
+        i += 1
+    return i, (t - grid[i]) / (grid[i + 1] - grid[i])
+
+
+def _correct_py(i, w, K, C, D, bias, y, u, out):
+    """The correction in place: r = y − C(w) x⁻ − D u − bias, ``out`` += K(w) r.
+
+    ``out`` (nz,) holds the prediction z⁻ on entry (its first nx entries are x⁻) and the
+    corrected estimate on return; ``K``, ``C`` (g, ...) are interpolated between grid
+    points i and i + 1 with weight ``w``. Returns True when ``out`` is finite.
+    """
+    nz = out.shape[0]
+    ny = y.shape[0]
+    nx = C.shape[2]
+    v = 1.0 - w
+    res = y.copy()
+    for r in range(ny):
+        s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]
+        for c in range(nx):
+            s -= (v * C[i, r, c] + w * C[i + 1, r, c]) * out[c]
+        res[r] = s
+    ok = True
+    for r in range(nz):
+        s = out[r]
+        for c in range(ny):
+            s += (v * K[i, r, c] + w * K[i + 1, r, c]) * res[c]
+        out[r] = s
+        ok = ok and math.isfinite(s)
+    return ok
+
+
+_grid_point = _jit(_grid_point_py)
+_correct = _jit(_correct_py)
+
+
 def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
     """One estimator update into ``out`` (nz,); returns True when ``out`` is finite.
 
@@ -50,20 +114,12 @@ def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
 
     Notes
     -----
-    With i, w the grid interval and weight at |θ2| of ``z`` (wrapped to [0, π], clamped):
+    With i, w the grid interval and weight at |θ2| of ``z`` (:func:`_grid_point_py`):
     z⁻ = A(w) z + B(w) u, r = y − C(w) x⁻ − D u − bias, out = z⁻ + K(w) r, each matrix
-    interpolated linearly between grid points i and i + 1.
+    interpolated linearly between grid points i and i + 1 (:func:`_correct_py`).
     """
-    g_n = grid.shape[0]
     nz = z.shape[0]
-    ny = y.shape[0]
-    nx = C.shape[2]
-    t = abs((z[1] + math.pi) % (2.0 * math.pi) - math.pi)
-    t = min(max(t, grid[0]), grid[g_n - 1])
-    i = 0
-    while i < g_n - 2 and grid[i + 1] < t:
-        i += 1
-    w = (t - grid[i]) / (grid[i + 1] - grid[i])
+    i, w = _grid_point(grid, z[1])
     v = 1.0 - w
     if predict:
         for r in range(nz):
@@ -76,21 +132,7 @@ def _estimator_step(grid, A, B, K, C, D, bias, z, y, u, predict, out):
     else:
         for r in range(nz):
             out[r] = z[r]
-    # innovation r = y − C x⁻ − D u − bias, then out += K r
-    res = y.copy()
-    for r in range(ny):
-        s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]
-        for c in range(nx):
-            s -= (v * C[i, r, c] + w * C[i + 1, r, c]) * out[c]
-        res[r] = s
-    ok = True
-    for r in range(nz):
-        s = out[r]
-        for c in range(ny):
-            s += (v * K[i, r, c] + w * K[i + 1, r, c]) * res[c]
-        out[r] = s
-        ok = ok and math.isfinite(s)
-    return ok
+    return _correct(i, w, K, C, D, bias, y, u, out)
 
 
 def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, n_predict, out):
@@ -103,11 +145,8 @@ def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, n_predict, ou
     before each prediction); ``K`` and ``C`` are the one-period schedule's (g, ...), at the
     weights of the last prediction. ``n_predict`` 0: correction only.
     """
-    g_n = grid.shape[0]
     n_d = dts.shape[0]
     nz = z.shape[0]
-    ny = y.shape[0]
-    nx = C.shape[2]
     hh = min(max(h, dts[0]), dts[n_d - 1])
     j = 0
     while j < n_d - 2 and dts[j + 1] < hh:
@@ -120,12 +159,7 @@ def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, n_predict, ou
     i = 0
     w = 0.0
     for _ in range(max(n_predict, 1)):
-        t = abs((out[1] + math.pi) % (2.0 * math.pi) - math.pi)
-        t = min(max(t, grid[0]), grid[g_n - 1])
-        i = 0
-        while i < g_n - 2 and grid[i + 1] < t:
-            i += 1
-        w = (t - grid[i]) / (grid[i + 1] - grid[i])
+        i, w = _grid_point(grid, out[1])
         if n_predict == 0:
             break
         v = 1.0 - w
@@ -142,33 +176,13 @@ def _estimator_step_dt(grid, dts, A, B, K, C, D, bias, z, y, u, h, n_predict, ou
                      + wd * (v * B[j + 1, i, r, c] + w * B[j + 1, i + 1, r, c]))
                 s += b * u[c]
             out[r] = s
-    v = 1.0 - w
-    res = y.copy()
-    for r in range(ny):
-        s = y[r] - bias[r] - D[r, 0] * u[0] - D[r, 1] * u[1]
-        for c in range(nx):
-            s -= (v * C[i, r, c] + w * C[i + 1, r, c]) * out[c]
-        res[r] = s
-    ok = True
-    for r in range(nz):
-        s = out[r]
-        for c in range(ny):
-            s += (v * K[i, r, c] + w * K[i + 1, r, c]) * res[c]
-        out[r] = s
-        ok = ok and math.isfinite(s)
-    return ok
+    return _correct(i, w, K, C, D, bias, y, u, out)
 
 
-if njit is not None:
-    _compiled = njit(cache=True, nogil=True, error_model="numpy")(_estimator_step)
-    _compiled_dt = njit(cache=True, nogil=True, error_model="numpy")(_estimator_step_dt)
-else:  # pragma: no cover - numba is a pinned dependency
-    _compiled = _compiled_dt = None
-
-AVAILABLE = _compiled is not None
+AVAILABLE = njit is not None
 
 #: The compiled kernel (a numba dispatcher), callable from other compiled code with the
 #: arguments of :func:`_estimator_step`.
-estimator_step = _compiled if _compiled is not None else _estimator_step
+estimator_step = _jit(_estimator_step)
 #: The compiled interval-table kernel (arguments of :func:`_estimator_step_dt`).
-estimator_step_dt = _compiled_dt if _compiled_dt is not None else _estimator_step_dt
+estimator_step_dt = _jit(_estimator_step_dt)
