@@ -5,10 +5,10 @@ import time
 
 import pytest
 import rclpy
-from rclpy.serialization import deserialize_message
 from rclpy.experimental import EventsExecutor
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
