@@ -8,7 +8,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
@@ -43,7 +43,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     thetaf: [1.5707963267948966, 0.5235987755982988]  # goal link angles of the paper scenario [rad]
     duration_s: 4.0  # motion time t_d of the paper scenario [s]
@@ -59,7 +59,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
@@ -79,7 +79,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
@@ -95,7 +95,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     torque_limit: 0.0  # saturation of u per joint (0 = none; the plant enforces the actuator limits itself) [N m] (read-only)
     source.slow_torque: 'slow_controller'  # node allowed to publish slow_torque ('' = any publisher) (read-only)
@@ -108,7 +108,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     arm_params_file: ''  # arm parameter YAML file ('' = the paper's Table I) (read-only)
     modes: 0  # assumed modes per link (0 = from the parameter file) (read-only)
@@ -136,7 +136,7 @@
     control_period: 0.001  # control period [s] (read-only)
     diagnostics_period: 1.0  # wall seconds between diagnostics messages [s]
     executor: 'events'  # rclpy executor of the node's process (main) (read-only)
-    rt_priority: 0  # SCHED_FIFO priority of the thread that spins the node (0 = normal scheduling) (read-only)
+    rt_priority: 0  # SCHED_FIFO priority: of every thread of the node's own process (main), of the loop thread in the chained deployment (0 = normal scheduling) (read-only)
     cpu: -1  # CPU the node's process is pinned to (-1 = any) (read-only)
     node_names: ['trajectory', 'slow_controller', 'fast_controller', 'torque_summer']  # the managed nodes, in chain order (read-only)
     manager_mode: 'startup'  # startup: configure and activate, then exit; external: run the experiment on the arm of `source` (read-only)

@@ -14,7 +14,9 @@
 #
 # --rt-priority / --cpu (default auto): the control loop's SCHED_FIFO priority and CPU.
 # auto: priority 50 and the last CPU for the chained deployment in realtime (one control
-# loop, as ros2_control_node runs its thread), normal scheduling for every other run;
+# loop, as ros2_control_node runs its thread); priority 50 on any CPU for every process of
+# the separate deployment in realtime (all of its threads, the recorder's too); normal
+# scheduling for every other run;
 # a refused setting (no CAP_SYS_NICE) is a warning in the log and the run goes on.
 #
 # Deployments (the same node classes each time):

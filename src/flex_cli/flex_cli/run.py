@@ -188,9 +188,10 @@ def add_commands(sub) -> None:
                    help="rclpy executor of the nodes")
     p.add_argument("--rt-priority", type=rt_priority_arg, default=None, metavar="N",
                    help="SCHED_FIFO priority 0..99 of the control loop (0 = normal; "
-                        "default: 50 for --deployment chained --mode realtime, as "
-                        "ros2_control_node's thread, else 0; refused without CAP_SYS_NICE: "
-                        "a warning in the log)")
+                        "default in --mode realtime: 50, as ros2_control_node's thread, for "
+                        "the chained loop and for every process of the separate stack, "
+                        "recorder included; else 0; refused without CAP_SYS_NICE: a warning "
+                        "in the log)")
     p.add_argument("--cpu", type=cpu_arg, default=None, metavar="K",
                    help="pin the control loop to CPU K (-1 = any; default: the last CPU "
                         "when the loop gets a SCHED_FIFO priority by default, else any)")

@@ -79,8 +79,9 @@ COMMON_PARAMS = (
               unit="s", lo=0.01, hi=3600.0),
     ParamSpec("executor", "events", "rclpy executor of the node's process (main)",
               choices=EXECUTORS, read_only=True),
-    ParamSpec("rt_priority", 0, "SCHED_FIFO priority of the thread that spins the node "
-              "(0 = normal scheduling)", lo=0, hi=99, read_only=True),
+    ParamSpec("rt_priority", 0, "SCHED_FIFO priority: of every thread of the node's own "
+              "process (main), of the loop thread in the chained deployment (0 = normal "
+              "scheduling)", lo=0, hi=99, read_only=True),
     ParamSpec("cpu", -1, "CPU the node's process is pinned to (-1 = any)", lo=-1, hi=1023,
               read_only=True),
 )
