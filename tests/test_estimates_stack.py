@@ -194,6 +194,11 @@ def test_the_chained_deployment_runs_the_estimator_inside_its_loop(lockstep, tmp
     summary = _run(tmp_path / "chained", "--deployment", "chained")
     assert summary["outcome"] == "finished", summary["cause"]
     assert summary["estimate"]["q_rms_error_ratio"] <= 0.10, summary["estimate"]
+    # the estimator's residual diagnostics, from the kernel's estimates (about 1 when the
+    # filter fits the sensors; null before the tap kept them)
+    est = summary["estimate"]
+    assert est["observability"] == "ok" and 0.1 < est["residual_rms"] < 3.0, est
+    assert est["residual_max"] >= est["residual_rms"], est
     for i in (1, 2):
         assert summary["metrics"][f"e{i}_rms_rad"] <= 1.3 * true_state[f"e{i}_rms_rad"]
     bag = tmp_path / "chained" / "bag"

@@ -752,10 +752,12 @@ class _EstimateTap:
     def __init__(self, stack, node):
         self.stack, self.node = stack, node
 
-    def emit(self, stamp_ns: int, x_hat, _y, u_applied) -> None:
+    def emit(self, stamp_ns: int, x_hat, y, u_applied) -> None:
         node = self.node
         node.last_stamp_ns = stamp_ns
         node.counts["processed"] += 1
+        if np.isfinite(y).all():  # the residual diagnostics, as the node's own step keeps
+            node.note_residual(y, x_hat)
         node.out_pub.publish(node.pack(stamp_ns, x_hat, u_applied))
 
 

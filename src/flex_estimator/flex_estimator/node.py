@@ -204,10 +204,14 @@ class StateEstimatorNode(PairingNode):
                               f"{np.round(y, 9).tolist()})")
             return None
         self._prev_stamp = stamp_ns
-        self._residual(y, x_hat)
+        self.note_residual(y, x_hat)
         return self.pack(stamp_ns, x_hat, u)
 
-    def _residual(self, y, x_hat):
+    def note_residual(self, y, x_hat) -> None:
+        """Update ``residual_rms`` (a running mean over about 100 samples) and
+        ``residual_max`` with the noise-weighted residual (y − C x̂ − bias) / σ of one sample
+        ``y`` (ny,) [output units] and its estimate ``x_hat`` (nz,); the chained loop's
+        estimate tap calls it for every estimate the kernel made."""
         est = self.estimator
         i, w = est._weights(x_hat[1])
         C = (1.0 - w) * est.C[i] + w * est.C[i + 1]
