@@ -129,7 +129,7 @@
     chunk_size: 262144  # uncompressed MCAP chunk size [B] (read-only)
     cpu: -1  # CPU to pin the recorder's process to (-1 = no pinning) (read-only)
     rt_priority: 0  # SCHED_FIFO priority of every thread of the recorder's own process, given by main (0 = normal scheduling) (read-only)
-    take_period: 0.01  # time between takes of what has arrived on every topic (0 = a callback per message) [s] (read-only)
+    take_period: 0.005  # time between takes of what has arrived on every topic (0 = a callback per message) [s] (read-only)
 /**/lifecycle_manager:
   ros__parameters:
     mode: 'lockstep'  # timing mode (read-only)

@@ -37,13 +37,13 @@ Crash safety
 Taking in batches (parameter ``take_period``)
     The subscriptions are :class:`flex_msgs_util.take.PolledSubscription`: no executor
     wakes for a message. A steady-clock timer takes what has arrived on every topic each
-    ``take_period`` (10 ms) and records the batch in the order of its DDS receive times, so
+    ``take_period`` (5 ms) and records the batch in the order of its DDS receive times, so
     a message without a stamp still gets the newest sim time received before it, and with
     ``log_time: receive`` the log time is the DDS receive time. In a 500 Hz run the
     recorder receives about 3000 messages a second; a wake-up per message cost it
-    320-333 ms of CPU a second, batches 170-210 (docs/PERFORMANCE.md). The messages wait
-    in the reader's history (depth 100: 100 ms of a 1 kHz topic, ten takes) and
-    :meth:`RecorderNode.close` takes the last batch before it finalises the bag.
+    320-333 ms of CPU a second, batches every 5 or 10 ms 150-210 (docs/PERFORMANCE.md).
+    The messages wait in the reader's history (depth 100: 100 ms of a 1 kHz topic, twenty
+    takes) and :meth:`RecorderNode.close` takes the last batch before it finalises the bag.
     ``take_period: 0`` restores a callback per message.
 
 Off the critical path
@@ -96,9 +96,12 @@ __all__ = ["DEFAULT_EXCLUDE", "DEFAULT_TAKE_PERIOD_S", "LOG_TIMES", "MAX_TAKE_PE
 
 DEFAULT_EXCLUDE = ["/rosout", "/parameter_events"]
 SUBSCRIPTION_DEPTH = 100
-#: Default ``take_period`` [s]: 100 wake-ups a second instead of one per message (about
-#: 3000 a second in a 500 Hz run). At 1 kHz a topic holds 10 of its 100 places between takes.
-DEFAULT_TAKE_PERIOD_S = 0.01
+#: Default ``take_period`` [s]: 200 wake-ups a second instead of one per message (about
+#: 3000 a second in a 500 Hz run). Under SCHED_FIFO a batch delays the loop's threads of
+#: its priority, so it is kept short (about 0.5 ms at 500 Hz; 10 ms batches answered fewer
+#: states within two periods, docs/PERFORMANCE.md). At 1 kHz a topic holds 5 of its 100
+#: places between takes.
+DEFAULT_TAKE_PERIOD_S = 0.005
 #: Largest ``take_period`` [s]: a 1 kHz topic must not fill its depth between two takes.
 MAX_TAKE_PERIOD_S = 0.05
 DIAGNOSTICS_PERIOD_S = 1.0
