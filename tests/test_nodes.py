@@ -241,22 +241,27 @@ stop = threading.Event()
 before = [threading.Thread(target=stop.wait) for _ in range(2)]
 for t in before:
     t.start()
-text = apply_realtime(1, -1, whole_process=sys.argv[1] == "1")
+text = apply_realtime(1, 0, whole_process=sys.argv[1] == "1")
 later = threading.Thread(target=stop.wait)
 later.start()
-policy = {int(t): os.sched_getscheduler(int(t)) for t in os.listdir("/proc/self/task")}
+tids = [int(t) for t in os.listdir("/proc/self/task")]
+policy = {t: os.sched_getscheduler(t) for t in tids}
+cpus = {t: sorted(os.sched_getaffinity(t)) for t in tids}
 stop.set()
 print(json.dumps({"refused": text, "main": os.sched_getscheduler(0), "fifo": os.SCHED_FIFO,
                   "before": [policy[t.native_id] for t in before],
-                  "later": policy[later.native_id]}))
+                  "later": policy[later.native_id],
+                  "cpus_before": [cpus[t.native_id] for t in before],
+                  "cpus_main": sorted(os.sched_getaffinity(0)), "ncpu": os.cpu_count()}))
 """
 
 
 @pytest.mark.parametrize("whole", [True, False])
 def test_realtime_settings_of_a_whole_process_reach_its_running_threads(whole):
-    """A node's process of its own puts every thread under SCHED_FIFO (the DDS threads the
-    executor waits for): threads already running get it, threads started later inherit it;
-    the calling thread alone (the chained loop) leaves the others as they are."""
+    """A node's process of its own puts every thread under SCHED_FIFO and on its CPU (the
+    DDS threads the executor waits for): threads already running get it, threads started
+    later inherit it; the calling thread alone (the chained loop) leaves the others as they
+    are."""
     import json
     import subprocess
     import sys
@@ -268,10 +273,14 @@ def test_realtime_settings_of_a_whole_process_reach_its_running_threads(whole):
         pytest.skip(f"SCHED_FIFO refused here: {got['refused']}")
     fifo = got["fifo"]
     assert got["main"] == fifo and got["later"] == fifo
+    assert got["cpus_main"] == [0]  # and pinned to CPU 0, as asked
     if whole:
         assert got["before"] == [fifo, fifo]
+        assert got["cpus_before"] == [[0], [0]]
     else:
         assert fifo not in got["before"]
+        if got["ncpu"] > 1:
+            assert all(len(c) > 1 for c in got["cpus_before"])
 
 
 def test_plant_parameters_that_must_not_change_are_read_only(ros_context, harness):

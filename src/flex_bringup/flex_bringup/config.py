@@ -255,10 +255,11 @@ def realtime_defaults(mode: str, deployment: str, rt_priority: int | None = None
     loses 1-3 % of its periods to them, measured in docs/PERFORMANCE.md). The separate
     deployment in real time gets the same priority in every process of the stack, each
     with all of its threads (the executor and the DDS threads it waits for; the recorder
-    too), on any CPU: at 500 Hz on 2 cores that answers 99.99 % of the states within two
-    periods, against 52-67 % under normal scheduling (docs/PERFORMANCE.md). Every other
-    run: 0 (normal scheduling) and -1 (any CPU). Refused settings (no CAP_SYS_NICE) are
-    logged as a warning and the run goes on with normal scheduling.
+    too), on any CPU: at 500 Hz on 2 cores that answers 99.5-99.8 % of the states within
+    two periods on a quiet machine, against 61-96 % under normal scheduling
+    (docs/PERFORMANCE.md). Every other run: 0 (normal scheduling) and -1 (any CPU).
+    Refused settings (no CAP_SYS_NICE) are logged as a warning and the run goes on with
+    normal scheduling.
 
     Raises
     ------

@@ -89,7 +89,7 @@ COMMON_PARAMS = (
 
 def apply_realtime(priority: int, cpu: int, logger=None, *, whole_process: bool = False) -> str:
     """Put the calling thread (or every thread of the process) under SCHED_FIFO at
-    ``priority`` (0: leave it) and pin the process to ``cpu`` (-1: leave it), with
+    ``priority`` (0: leave it) and pin it (or them) to ``cpu`` (-1: leave it), with
     os.sched_setscheduler / os.sched_setaffinity.
 
     ``whole_process`` True also sets the threads that already run (``/proc/self/task``):
@@ -101,24 +101,29 @@ def apply_realtime(priority: int, cpu: int, logger=None, *, whole_process: bool 
     """
 
     problems = []
+    tids = [0]  # 0: the calling thread
+    if whole_process:
+        try:
+            tids += [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            pass  # no /proc: the calling thread only
+
+    def each_thread(call):
+        for tid in tids:
+            try:
+                call(tid)
+            except ProcessLookupError:
+                continue  # the thread ended meanwhile
+
     if cpu is not None and cpu >= 0:
         try:
-            os.sched_setaffinity(0, {int(cpu)})
+            each_thread(lambda tid: os.sched_setaffinity(tid, {int(cpu)}))
         except (OSError, ValueError) as exc:
             problems.append(f"cannot pin to CPU {cpu} ({exc.strerror or exc})")
     if priority:
-        tids = [0]
-        if whole_process:
-            try:
-                tids += [int(t) for t in os.listdir("/proc/self/task")]
-            except OSError:
-                pass  # no /proc: the calling thread only
+        param = os.sched_param(int(priority))
         try:
-            for tid in tids:
-                try:
-                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
-                except ProcessLookupError:
-                    continue  # the thread ended meanwhile
+            each_thread(lambda tid: os.sched_setscheduler(tid, os.SCHED_FIFO, param))
         except (OSError, ValueError) as exc:
             problems.append(f"cannot use SCHED_FIFO priority {priority} "
                             f"({getattr(exc, 'strerror', None) or exc}; needs CAP_SYS_NICE "

@@ -468,13 +468,12 @@ class RecorderNode(Node):
             self._injected.add(topic)
         self._writer.add_topic(topic, type_name, qos_profile_to_yaml(list(offered_qos)))
         self._stamped[topic] = stamped_type(get_message_class(type_name))
-        with self._lock:
+        with self._lock:  # not while a batch is being taken (take_all holds the lock)
             entry = self._subs.pop(topic, None)
-        if entry is not None:  # subscribed before the injection: the records take over
-            if isinstance(entry[0], PolledSubscription):
+            if entry is not None and isinstance(entry[0], PolledSubscription):
                 entry[0].destroy()
-            else:
-                self.destroy_subscription(entry[0])
+        if entry is not None and not isinstance(entry[0], PolledSubscription):
+            self.destroy_subscription(entry[0])  # subscribed before the injection
 
     def write_injected(self, topic: str, data, stamp_ns: int) -> bool:
         """Write one serialized message of an injected topic (any thread).
