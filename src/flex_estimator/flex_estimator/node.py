@@ -210,7 +210,7 @@ class StateEstimatorNode(PairingNode):
     def note_residual(self, y, x_hat) -> None:
         """Update ``residual_rms`` (a running mean over about 100 samples) and
         ``residual_max`` with the noise-weighted residual (y − C x̂ − bias) / σ of one sample
-        ``y`` (ny,) [output units] and its estimate ``x_hat`` (nz,); the chained loop's
+        ``y`` (ny,) [output units] and its state estimate ``x_hat`` (nx,); the chained loop's
         estimate tap calls it for every estimate the kernel made."""
         est = self.estimator
         i, w = est._weights(x_hat[1])
