@@ -141,6 +141,19 @@ def _driver(tmp_path, domain, theta0=(0.3, -0.2), rate=500.0, sensors=False):
                             stdout=log, stderr=subprocess.STDOUT)
 
 
+def _run_external(run_dir, domain, source, *extra):
+    """``flexarm run --plant external --source SOURCE`` at 500 Hz for 2 s (``extra``
+    options too); asserts exit 0 and a finished run, returns the summary."""
+    r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", source, *extra,
+                        "--rate", "500", "--duration", "2", "--run-dir", str(run_dir),
+                        "--quiet", "--json"], env=_env(domain), capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+    summary = json.loads(r.stdout)
+    assert summary["outcome"] == "finished", summary["cause"]
+    return summary
+
+
 def _stop(proc):
     proc.terminate()
     try:
@@ -161,13 +174,7 @@ def test_an_external_driver_is_controlled_from_where_its_arm_is(tmp_path, domain
     driver = _driver(tmp_path, domain)
     try:
         run_dir = tmp_path / "run"
-        r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "arm_driver",
-                            "--rate", "500", "--duration", "2", "--run-dir", str(run_dir),
-                            "--quiet", "--json"], env=_env(domain), capture_output=True,
-                           text=True, timeout=600)
-        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
-        summary = json.loads(r.stdout)
-        assert summary["outcome"] == "finished", summary["cause"]
+        summary = _run_external(run_dir, domain, "arm_driver")
         assert summary["config"]["plant"] == "external"
         s = bag_to_samples(run_dir / "bag")
         # the first reference is the measured posture, exactly (no step, ever)
@@ -208,14 +215,7 @@ def test_the_simulator_as_a_driver_is_an_external_arm(tmp_path, domain):
                               "-p", "control_period:=0.002", "-p", "duration:=120.0"],
                              env=_env(domain), stdout=log, stderr=subprocess.STDOUT)
     try:
-        run_dir = tmp_path / "run"
-        r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "plant",
-                            "--rate", "500", "--duration", "2", "--run-dir", str(run_dir),
-                            "--quiet", "--json"], env=_env(domain), capture_output=True,
-                           text=True, timeout=600)
-        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
-        summary = json.loads(r.stdout)
-        assert summary["outcome"] == "finished", summary["cause"]
+        summary = _run_external(tmp_path / "run", domain, "plant")
         # (after the 2 s the stack sends zero torque mid-motion: the simulated arm coasts
         # on and may reach its joint limit later, which is the driver's own business)
         m = summary["metrics"]
@@ -246,13 +246,7 @@ def test_an_external_driver_is_controlled_on_its_sensors(tmp_path, domain):
     driver = _driver(tmp_path, domain, sensors=True)
     try:
         run_dir = tmp_path / "run"
-        r = subprocess.run([*FLEXARM, "run", "--plant", "external", "--source", "arm_driver",
-                            "--sensors", str(sensor_file), "--rate", "500", "--duration", "2",
-                            "--run-dir", str(run_dir), "--quiet", "--json"],
-                           env=_env(domain), capture_output=True, text=True, timeout=600)
-        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
-        summary = json.loads(r.stdout)
-        assert summary["outcome"] == "finished", summary["cause"]
+        summary = _run_external(run_dir, domain, "arm_driver", "--sensors", str(sensor_file))
         assert summary["config"]["sensors"] == str(sensor_file)
         params = (run_dir / "params.yaml").read_text()
         assert "source.sensors: 'arm_driver'" in params

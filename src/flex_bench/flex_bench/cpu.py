@@ -475,6 +475,9 @@ def bench_separate_cpu(rate_hz: float, duration: float, workdir, floor: dict | N
     mode : {'realtime', 'lockstep'}
         Lockstep answers every state (the full message pattern, no overload): the CPU of
         the glue around the transport, without the effects of a saturated machine.
+    rt_priority : int, optional
+        ``--rt-priority`` of the run: None the run's default (SCHED_FIFO 50 on every
+        thread of every stack process in real time), 0 normal scheduling (to compare).
 
     Returns
     -------

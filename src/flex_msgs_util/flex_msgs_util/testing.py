@@ -51,7 +51,7 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest  # noqa: E402
 
-__all__ = ["harness", "ros_context", "spin_for", "spin_until"]
+__all__ = ["harness", "ros_context", "spin_for", "spin_until", "wait_until"]
 
 
 @pytest.fixture
@@ -101,6 +101,18 @@ def spin_until(executor, predicate, timeout: float = 10.0, step: float = 0.01) -
             return False
         executor.spin_once(timeout_sec=step)
     return True
+
+
+def wait_until(predicate, timeout: float = 10.0, step: float = 0.01) -> bool:
+    """Poll ``predicate()`` every ``step`` s, spinning nothing (a subprocess, a file, the DDS
+    matching of an entity outside every executor) until it is true (True) or ``timeout`` s
+    pass (False; it is asked once more then)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(step)
+    return predicate()
 
 
 def spin_for(executor, seconds: float, step: float = 0.01) -> None:

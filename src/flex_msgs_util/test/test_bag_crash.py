@@ -22,6 +22,7 @@ from sensor_msgs.msg import JointState
 
 from flex_msgs_util.bag import BagError, BagReader, BagWriter, bag_info, reindex, serialize
 from flex_msgs_util.msgs import pack_joint_state, stamp_to_ns, unpack_by_name
+from flex_msgs_util.testing import wait_until
 
 ROOT = Path(__file__).resolve().parents[3]
 PREFIX = f"/c{os.getpid()}"
@@ -55,15 +56,6 @@ def _metadata(bag):
         return yaml.safe_load(fh)["rosbag2_bagfile_information"]
 
 
-def _poll(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.02)
-    return predicate()
-
-
 # --------------------------------------------------------------------------- BagWriter bounds
 
 
@@ -85,10 +77,10 @@ def test_open_chunk_is_flushed_after_max_unflushed_wall_time(tmp_path):
         writer.write("/js", serialize(_js(0, 5)), 5)
         assert writer.unflushed_count == 1
         # Never flushed without the time bound: the chunk is far from full (256 KiB).
-        assert _poll(lambda: _readable_count(writer.path, tmp_path) == 1, 20.0)
+        assert wait_until(lambda: _readable_count(writer.path, tmp_path) == 1, 20.0)
         assert writer.unflushed_count == 0
         # metadata.yaml follows (what is on disk), without any further write.
-        assert _poll(lambda: _metadata(tmp_path / "idle")["message_count"] == 1, 20.0)
+        assert wait_until(lambda: _metadata(tmp_path / "idle")["message_count"] == 1, 20.0)
         meta = _metadata(tmp_path / "idle")
         assert meta["topics_with_message_count"][0]["topic_metadata"]["name"] == "/js"
     finally:
@@ -119,7 +111,7 @@ def test_metadata_refreshed_while_recording_keeps_the_offered_qos_without_parsin
         for k in range(5):
             writer.write("/js", serialize(_js(k, k)), k * 1_000_000)
             time.sleep(0.08)  # the watcher flushes and refreshes metadata.yaml meanwhile
-        assert _poll(lambda: _metadata(tmp_path / "qos")["message_count"] == 5, 20.0)
+        assert wait_until(lambda: _metadata(tmp_path / "qos")["message_count"] == 5, 20.0)
         by_topic = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"]
                     for t in _metadata(tmp_path / "qos")["topics_with_message_count"]}
         assert [p["depth"] for p in by_topic["/js"]] == [7, 100]
@@ -206,7 +198,7 @@ def test_sigkilled_recorder_loses_at_most_max_unflushed(ros_context, tmp_path, l
     sent = []  # (index, stamp_ns)
     try:
         pub = node.create_publisher(JointState, topic, QoSProfile(depth=100))
-        assert _poll(lambda: pub.get_subscription_count() > 0, 60.0), \
+        assert wait_until(lambda: pub.get_subscription_count() > 0, 60.0), \
             "recorder process did not subscribe"
         t0 = time.monotonic_ns()
         i = 0

@@ -16,18 +16,9 @@ from flex_msgs_util.bag import BagReader
 from flex_msgs_util.msgs import pack_joint_state, stamp_to_ns
 from flex_msgs_util.recorder_node import RecorderNode
 from flex_msgs_util.take import PolledSubscription
-from flex_msgs_util.testing import spin_for, spin_until
+from flex_msgs_util.testing import spin_for, spin_until, wait_until
 
 PREFIX = f"/take{os.getpid()}"
-
-
-def _wait(predicate, timeout):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(0.01)
-    return predicate()
 
 
 @pytest.mark.ros
@@ -40,7 +31,7 @@ def test_polled_subscription_is_outside_every_executor_and_takes_in_order(ros_co
         assert sub.topic_name == topic
         assert list(node.subscriptions) == []  # nothing for an executor to wait on
         pub = node.create_publisher(String, topic, QoSProfile(depth=50))
-        assert _wait(lambda: sub.get_publisher_count() == 1, 10.0)
+        assert wait_until(lambda: sub.get_publisher_count() == 1, 10.0)
         assert sub.take() is None
         for i in range(30):
             pub.publish(String(data=str(i)))
@@ -61,7 +52,7 @@ def test_polled_subscription_is_outside_every_executor_and_takes_in_order(ros_co
         sub.destroy()
         sub.destroy()  # idempotent
         assert sub.take() is None
-        assert _wait(lambda: pub.get_subscription_count() == 0, 10.0)
+        assert wait_until(lambda: pub.get_subscription_count() == 0, 10.0)
     finally:
         node.destroy_node()
 
